@@ -1,0 +1,46 @@
+"""Online lending policies: PLOT and its baselines, with no HTTP or SQL in them.
+
+Every policy is a :class:`~service.policies.base.Policy`: ``decide(X) -> Decisions`` and
+``learn(X, y)``. :func:`make_policy` builds one by algorithm name.
+"""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+from service.policies.base import Decisions, Policy, limit_exploration
+from service.policies.egreedy import EpsilonGreedy
+from service.policies.greedy import Greedy
+from service.policies.neural_linucb import NeuralLinUCB
+from service.policies.neuralucb import NeuralUCB
+from service.policies.plot import PLOT
+
+POLICIES: dict[str, type[Policy]] = {
+    "plot": PLOT,
+    "greedy": Greedy,
+    "egreedy": EpsilonGreedy,
+    "neuralucb": NeuralUCB,
+    "neural_linucb": NeuralLinUCB,
+}
+
+
+def hyper_parameter_names(algorithm: str) -> list[str]:
+    """The hyper-parameters ``algorithm`` takes (its ``__init__`` arguments but n_features)."""
+    init = inspect.signature(POLICIES[algorithm].__init__).parameters
+    return [name for name in init if name not in ("self", "n_features")]
+
+
+def make_policy(algorithm: str, n_features: int, **params: Any) -> Policy:
+    """Build a policy by name; unknown algorithms or hyper-parameters raise ``ValueError``."""
+    if algorithm not in POLICIES:
+        raise ValueError(f"unknown algorithm {algorithm!r}; choose from {sorted(POLICIES)}")
+    allowed = hyper_parameter_names(algorithm)
+    unknown = sorted(set(params) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown parameter(s) {unknown} for {algorithm}; allowed: {allowed}")
+    return POLICIES[algorithm](n_features, **params)
+
+
+__all__ = ["POLICIES", "Decisions", "Policy", "hyper_parameter_names", "limit_exploration",
+           "make_policy"]  # fmt: skip

@@ -1,0 +1,220 @@
+"""What every policy is: ``decide(X) -> Decisions`` and ``learn(X, y)``, with the shared parts."""
+
+from __future__ import annotations
+
+import inspect
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from service.policies.buffer import LabelledBuffer
+from service.policies.network import MLP
+from service.policies.trainer import Trainer
+
+
+@dataclass(frozen=True)
+class Decisions:
+    """One batch's decisions, one entry per applicant, in the order given.
+
+    Attributes
+    ----------
+    accept
+        Lend (True) or not.
+    p_base
+        The base model's probability of repayment, ``sigmoid(f_base(x))`` (0.5 before any data).
+    p_decide
+        The probability the decision was taken on (``accept == p_decide >= 0.5``, except for
+        cold-start accepts and epsilon-greedy coin accepts, which take no model into account).
+    exploratory
+        Accepted although the base model would reject: optimism, a bonus or a coin lent.
+    pseudo_labelled
+        PLOT only: the point was given a positive pseudo-label (its coin came up and the base
+        model rejected it). All False for the other policies.
+    """
+
+    accept: np.ndarray
+    p_base: np.ndarray
+    p_decide: np.ndarray
+    exploratory: np.ndarray
+    pseudo_labelled: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.accept)
+
+    @classmethod
+    def from_logits(
+        cls,
+        base_logits: torch.Tensor,
+        decide_logits: torch.Tensor,
+        pseudo_labelled: torch.Tensor | None = None,
+    ) -> Decisions:
+        """Accept iff the deciding logit is >= 0; exploratory iff the base logit is < 0."""
+        accept = (decide_logits >= 0).numpy()
+        base_rejects = (base_logits < 0).numpy()
+        pseudo = np.zeros(len(accept), bool) if pseudo_labelled is None else pseudo_labelled
+        return cls(
+            accept=accept,
+            p_base=torch.sigmoid(base_logits).numpy().astype(np.float64),
+            p_decide=torch.sigmoid(decide_logits).numpy().astype(np.float64),
+            exploratory=accept & base_rejects,
+            pseudo_labelled=np.asarray(pseudo, bool),
+        )
+
+    @classmethod
+    def accept_all(cls, n: int) -> Decisions:
+        """The cold start: with no labelled data there is no model to ask, so lend to all."""
+        half, yes = np.full(n, 0.5), np.ones(n, bool)
+        return cls(yes, half, half.copy(), yes.copy(), np.zeros(n, bool))
+
+
+def limit_exploration(decisions: Decisions, max_exploratory: int | None) -> Decisions:
+    """Keep at most ``max_exploratory`` exploratory accepts: those with the highest ``p_decide``.
+
+    The others become rejects. A lender's cap on how many loans it grants only to learn.
+    """
+    explore = np.flatnonzero(decisions.exploratory)
+    if max_exploratory is None or len(explore) <= max_exploratory:
+        return decisions
+    order = np.argsort(-decisions.p_decide[explore], kind="stable")
+    dropped = explore[order[max_exploratory:]]
+    accept, exploratory = decisions.accept.copy(), decisions.exploratory.copy()
+    accept[dropped] = False
+    exploratory[dropped] = False
+    return Decisions(accept, decisions.p_base, decisions.p_decide, exploratory,
+                     decisions.pseudo_labelled)  # fmt: skip
+
+
+class Policy(ABC):
+    """Base class: a base MLP trained on the labelled buffer, then ``_decide`` on top of it.
+
+    Every ``decide`` first trains the base model ``steps`` Adam steps on the labelled buffer
+    (warm start: the weights carry over from the last call, so the cost per batch is constant in
+    the buffer size), then asks the subclass how to decide. With an empty buffer the batch is
+    accepted whole (paper, section 3: "During the very first time-step PLOT accepts all the
+    points"), for every policy.
+
+    Parameters
+    ----------
+    n_features
+        Input dimension.
+    hidden
+        ReLU units in the hidden layer (40).
+    lr
+        Adam learning rate (0.01).
+    steps
+        Adam steps of the base model per batch (100).
+    batch_size
+        Minibatch size of those steps (32).
+    seed
+        Seeds the policy's private generator: initial weights, minibatches, coins.
+    """
+
+    def __init__(
+        self,
+        n_features: int,
+        hidden: int = 40,
+        lr: float = 0.01,
+        steps: int = 100,
+        batch_size: int = 32,
+        seed: int = 0,
+    ):
+        self.n_features = n_features
+        self.hidden = hidden
+        self.lr = lr
+        self.steps = steps
+        self.batch_size = batch_size
+        self.seed = seed
+        self._rng = np.random.default_rng(seed)
+        self._model = MLP(n_features, hidden, self._rng)
+        self._trainer = Trainer(lr=lr, batch_size=batch_size)
+        self._buffer = LabelledBuffer(n_features)
+        self._version = 0
+        self._n_batches = 0
+        self._n_decided = 0
+
+    # -- the interface -----------------------------------------------------------------------
+    def decide(self, X: np.ndarray | torch.Tensor) -> Decisions:
+        """Retrain on what has been learnt so far, then accept or reject each row of ``X``."""
+        X = self._as_features(X)
+        if self._buffer.n == 0:
+            decisions = Decisions.accept_all(len(X))
+        else:
+            self._trainer.fit(self._model, self._buffer.X, self._buffer.y, self._buffer.n,
+                              self.steps, self._rng)  # fmt: skip
+            self._version += 1
+            decisions = self._decide(X)
+        self._n_batches += 1
+        self._n_decided += len(X)
+        return decisions
+
+    def learn(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
+        """Add outcomes of accepted applicants (``y = 1`` repaid); they count from the next
+        ``decide`` on. Outcomes may come late and in any order."""
+        X = self._as_features(X)
+        self._buffer.append(X, y)
+        self._on_learn(X)
+
+    @property
+    def model_version(self) -> int:
+        """How many times the base model has been trained."""
+        return self._version
+
+    @property
+    def n_labelled(self) -> int:
+        return self._buffer.n
+
+    def predict_proba(self, X: np.ndarray | torch.Tensor) -> np.ndarray:
+        """The base model's probability of repayment for each row."""
+        return torch.sigmoid(self._model.logits(self._as_features(X))).numpy()
+
+    # -- for subclasses ------------------------------------------------------------------------
+    @abstractmethod
+    def _decide(self, X: torch.Tensor) -> Decisions:
+        """Decide a batch, the base model having just been trained on a non-empty buffer."""
+
+    def _on_learn(self, X: torch.Tensor) -> None:  # noqa: B027 - optional hook
+        """Called after labelled rows joined the buffer (UCB policies update their design)."""
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:  # noqa: B027 - optional hook
+        pass
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """The learned state, without the buffer (which is the data, stored elsewhere)."""
+        return {
+            "theta": self._model.theta.clone(),
+            "rng": self._rng.bit_generator.state,
+            "version": self._version,
+            "n_batches": self._n_batches,
+            "n_decided": self._n_decided,
+            **self._extra_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._model.theta.copy_(state["theta"])
+        self._rng.bit_generator.state = state["rng"]
+        self._version = state["version"]
+        self._n_batches = state["n_batches"]
+        self._n_decided = state["n_decided"]
+        self._load_extra_state(state)
+
+    def _as_features(self, X: np.ndarray | torch.Tensor) -> torch.Tensor:
+        X = torch.as_tensor(X, dtype=torch.float32)
+        if X.ndim != 2 or X.shape[1] != self.n_features:
+            raise ValueError(f"expected shape (n, {self.n_features}), got {tuple(X.shape)}")
+        return X
+
+    def __repr__(self) -> str:
+        params = ", ".join(f"{k}={v!r}" for k, v in self.hyper_parameters().items())
+        return f"{type(self).__name__}({params})"
+
+    def hyper_parameters(self) -> dict[str, Any]:
+        """The ``__init__`` arguments, read back from the attributes of the same names."""
+        names = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
+        return {name: getattr(self, name) for name in names}

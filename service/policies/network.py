@@ -1,0 +1,106 @@
+"""The one network every policy uses: input -> ``hidden`` ReLU units -> one logit.
+
+The parameters live in one flat float32 tensor, ``theta``, with ``W1``, ``b1``, ``w2`` and ``b2``
+as views into it. One flat tensor lets the trainer update everything with a single fused Adam
+kernel, and lets a clone or a checkpoint be a single copy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+class MLP:
+    """A one-hidden-layer ReLU network with a scalar logit output.
+
+    ``f(x) = w2 . relu(W1^T x + b1) + b2``; the probability of repayment is ``sigmoid(f(x))``.
+
+    Parameters
+    ----------
+    n_features
+        Input dimension ``d``.
+    hidden
+        Number of ReLU units (40 in the paper, section 4).
+    rng
+        Generator for the initial weights (PyTorch's ``nn.Linear`` rule:
+        ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``).
+    """
+
+    def __init__(self, n_features: int, hidden: int, rng: np.random.Generator | None = None):
+        self.n_features = n_features
+        self.hidden = hidden
+        self.theta = torch.zeros(n_features * hidden + 2 * hidden + 1)
+        if rng is not None:
+            bound_in, bound_hidden = 1 / np.sqrt(n_features), 1 / np.sqrt(hidden)
+            sizes = [(n_features * hidden + hidden, bound_in), (hidden + 1, bound_hidden)]
+            init = np.concatenate([rng.uniform(-b, b, size=k) for k, b in sizes])
+            self.theta.copy_(torch.from_numpy(init.astype(np.float32)))
+
+    # Views into theta; recomputed on access so a replaced theta can never go stale.
+    @property
+    def W1(self) -> torch.Tensor:
+        d, h = self.n_features, self.hidden
+        return self.theta[: d * h].view(d, h)
+
+    @property
+    def b1(self) -> torch.Tensor:
+        d, h = self.n_features, self.hidden
+        return self.theta[d * h : d * h + h]
+
+    @property
+    def w2(self) -> torch.Tensor:
+        d, h = self.n_features, self.hidden
+        return self.theta[d * h + h : d * h + 2 * h]
+
+    @property
+    def b2(self) -> torch.Tensor:
+        return self.theta[-1:]
+
+    def clone(self) -> MLP:
+        """A new network with a copy of these weights (and nothing else)."""
+        twin = MLP(self.n_features, self.hidden)
+        twin.theta.copy_(self.theta)
+        return twin
+
+    @torch.no_grad()
+    def hidden_features(self, X: torch.Tensor) -> torch.Tensor:
+        """``relu(W1^T x + b1)`` for each row of ``X``, shape ``(n, hidden)``."""
+        return torch.addmm(self.b1, X, self.W1).clamp_min_(0)
+
+    @torch.no_grad()
+    def logits(self, X: torch.Tensor) -> torch.Tensor:
+        """``f(x)`` for each row of ``X``, shape ``(n,)``."""
+        return torch.addmv(self.b2, self.hidden_features(X), self.w2)
+
+    @torch.no_grad()
+    def logit_gradients_squared(self, X: torch.Tensor, inverse_z: torch.Tensor) -> torch.Tensor:
+        """``sum_k g_k(x)^2 * inverse_z_k`` per row, with ``g(x) = d f(x) / d theta``.
+
+        Computed without materialising the ``(n, |theta|)`` gradient matrix: for ``W1`` the
+        gradient is the outer product ``x a^T`` with ``a = w2 * 1[pre > 0]``, so its weighted
+        squared norm is ``(x^2)^T Zinv_W1 (a^2)``.
+        """
+        d, h = self.n_features, self.hidden
+        inv_W1 = inverse_z[: d * h].view(d, h)
+        inv_b1 = inverse_z[d * h : d * h + h]
+        inv_w2 = inverse_z[d * h + h : d * h + 2 * h]
+        inv_b2 = inverse_z[-1]
+        pre = torch.addmm(self.b1, X, self.W1)
+        hidden = pre.clamp_min(0)
+        a_sq = ((pre > 0) * self.w2).square()
+        return (
+            ((X.square() @ inv_W1) * a_sq).sum(1)
+            + a_sq @ inv_b1
+            + hidden.square() @ inv_w2
+            + inv_b2
+        )
+
+    @torch.no_grad()
+    def logit_gradients(self, X: torch.Tensor) -> torch.Tensor:
+        """The full per-row gradient ``d f(x) / d theta``, shape ``(n, |theta|)``."""
+        pre = torch.addmm(self.b1, X, self.W1)
+        active = (pre > 0) * self.w2
+        grad_W1 = (X[:, :, None] * active[:, None, :]).flatten(1)
+        ones = torch.ones(len(X), 1)
+        return torch.cat([grad_W1, active, pre.clamp_min(0), ones], dim=1)

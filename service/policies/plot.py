@@ -1,0 +1,160 @@
+"""PLOT: Pseudo-Label Optimism (Pacchiano et al., section 3, Algorithm 1)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from service.policies.base import Decisions, Policy
+
+
+class PLOT(Policy):
+    """Decide with a clone of the base model trained to be optimistic about a few rejects.
+
+    Each batch ``B_t``, after the base model ``theta_t`` has been fitted on the labelled data
+    ``D_t`` (true labels only):
+
+    1. toss a coin ``q_j ~ Bernoulli(epsilon)`` per applicant;
+    2. pseudo set ``B~_t = {x_j : q_j = 1 and f_theta_t(x_j) < 0}`` (coin and base rejects);
+    3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
+
+           L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
+                        + W_t sum_{x in B~_t} BCE(f_theta(x), 1)
+
+       where ``D_t(R)`` keeps the labelled points within distance ``R`` of some pseudo point;
+    4. decide with the clone: accept iff ``f_clone(x) >= 0``.
+
+    With an empty pseudo set the clone is the base model (the minimiser of ``L^C`` with no pseudo
+    point is the MLE), so no clone is trained. Minibatches for the clone are drawn uniformly from
+    ``D_t(R)`` and ``B~_t`` together and each term carries its weight; ``W = 1, R = inf`` is the
+    paper's experimental setting ("simply adding the pseudo-label point to the dataset").
+
+    Parameters
+    ----------
+    epsilon
+        Probability of the coin (0.1).
+    weight
+        ``W``, the pseudo-label weight with ``weight_schedule="constant"`` (1).
+    radius
+        ``R``, the focus radius (``inf`` keeps all labelled data).
+    clone_steps
+        Adam steps of the clone per batch; None means 8x ``steps`` (the authors' budget).
+    decide_with
+        ``"clone"``: the clone decides the whole batch (Algorithm 1). ``"selected"``: the clone
+        decides only the pseudo-labelled points and the base model the others (the authors' code).
+    weight_schedule
+        ``"constant"`` (``W_t = weight``) or ``"theorem"``: Theorem 1's
+        ``W_t = max(4 sqrt(t ln(6 t^2 ln t / delta)), ((mu(tau)/2 + 1/4) A_t - D_t)
+        / (3/4 - mu(tau)/2))`` per pseudo point, with ``A_t`` and ``D_t`` the labelled points and
+        labelled positives within ``R`` of it and ``t`` the number of applicants decided so far.
+    tau, delta
+        The margin and confidence of the theorem schedule.
+    **kwargs
+        The base network and training settings of :class:`Policy`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> policy = PLOT(n_features=2, epsilon=0.5, seed=1)
+    >>> X = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 0.0], [0.0, 2.0]], dtype=np.float32)
+    >>> bool(policy.decide(X).accept.all())  # cold start
+    True
+    >>> policy.learn(X, np.array([0, 0, 1, 0]))
+    >>> decisions = policy.decide(X)
+    >>> bool((decisions.pseudo_labelled <= (decisions.p_base < 0.5)).all())
+    True
+    """
+
+    def __init__(
+        self,
+        n_features: int,
+        epsilon: float = 0.1,
+        weight: float = 1.0,
+        radius: float = math.inf,
+        clone_steps: int | None = None,
+        decide_with: str = "clone",
+        weight_schedule: str = "constant",
+        tau: float = 0.5,
+        delta: float = 0.1,
+        hidden: int = 40,
+        lr: float = 0.01,
+        steps: int = 100,
+        batch_size: int = 32,
+        seed: int = 0,
+    ):
+        if decide_with not in ("clone", "selected"):
+            raise ValueError(f"decide_with must be 'clone' or 'selected', got {decide_with!r}")
+        if weight_schedule not in ("constant", "theorem"):
+            raise ValueError(
+                f"weight_schedule must be 'constant' or 'theorem', got {weight_schedule!r}"
+            )
+        if not 0 <= epsilon <= 1:
+            raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
+        if weight <= 0 or radius <= 0:
+            raise ValueError("weight and radius must be positive")
+        super().__init__(n_features, hidden, lr, steps, batch_size, seed)
+        self.epsilon = epsilon
+        self.weight = weight
+        self.radius = radius
+        self.clone_steps = clone_steps
+        self.decide_with = decide_with
+        self.weight_schedule = weight_schedule
+        self.tau = tau
+        self.delta = delta
+        self._optimistic_model = self._model
+
+    def _decide(self, X: torch.Tensor) -> Decisions:
+        base_logits = self._model.logits(X)
+        coin = torch.from_numpy(self._rng.random(len(X)) < self.epsilon)
+        pseudo = coin & (base_logits < 0)
+        if not pseudo.any():
+            self._optimistic_model = self._model
+            return Decisions.from_logits(base_logits, base_logits, pseudo)
+
+        pseudo_X = X[pseudo]
+        labelled_rows, near, near_positive = self._focus(pseudo_X)
+        weights = self._pseudo_weights(near, near_positive)
+        pseudo_rows = self._buffer.stage(pseudo_X, 1.0, weights)
+        rows = pseudo_rows[-1] + 1 if labelled_rows is None else np.concatenate(
+            [labelled_rows, pseudo_rows]
+        )
+        clone = self._model.clone()
+        weighted = self.weight_schedule == "theorem" or self.weight != 1.0
+        steps = 8 * self.steps if self.clone_steps is None else self.clone_steps
+        self._trainer.fit(clone, self._buffer.X, self._buffer.y, int(rows) if labelled_rows is None
+                          else rows, steps, self._rng,
+                          weight=self._buffer.weight if weighted else None)  # fmt: skip
+        self._optimistic_model = clone
+
+        clone_logits = clone.logits(X)
+        if self.decide_with == "selected":
+            clone_logits = torch.where(pseudo, clone_logits, base_logits)
+        return Decisions.from_logits(base_logits, clone_logits, pseudo)
+
+    def _focus(self, pseudo_X: torch.Tensor) -> tuple[np.ndarray | None, torch.Tensor, torch.Tensor]:
+        """Rows of ``D_t(R)`` (None: all of them) and, per pseudo point, the labelled points and
+        labelled positives within ``R`` (``A_t`` and ``D_t`` of the theorem)."""
+        n = self._buffer.n
+        if math.isinf(self.radius):
+            k = len(pseudo_X)
+            return None, torch.full((k,), float(n)), torch.full((k,), float(self._buffer.n_positive))
+        within = torch.cdist(self._buffer.labelled_X, pseudo_X) <= self.radius  # (n, k)
+        rows = torch.nonzero(within.any(1)).flatten().numpy()
+        near = within.sum(0).float()
+        near_positive = (within * self._buffer.labelled_y[:, None]).sum(0)
+        return rows, near, near_positive
+
+    def _pseudo_weights(self, near: torch.Tensor, near_positive: torch.Tensor) -> torch.Tensor:
+        if self.weight_schedule == "constant":
+            return torch.full_like(near, self.weight)
+        t = max(self._n_decided, 3)
+        mu_tau = 1 / (1 + math.exp(-self.tau))
+        floor = 4 * math.sqrt(t * math.log(6 * t**2 * math.log(t) / self.delta))
+        balance = ((mu_tau / 2 + 0.25) * near - near_positive) / (0.75 - mu_tau / 2)
+        return balance.clamp_min(floor)
+
+    def decision_logits(self, X: np.ndarray | torch.Tensor) -> np.ndarray:
+        """Logits of the model that decided the last batch (the clone, or the base model)."""
+        return self._optimistic_model.logits(self._as_features(X)).numpy()

@@ -1,0 +1,148 @@
+"""The one trainer every policy shares: Adam on weighted binary cross-entropy, a fixed number of
+minibatch steps per call, warm-started from the network's current weights.
+
+Why hand-written gradients: the network is tiny (d x 40 x 1), so a step of autograd plus
+``torch.optim.Adam`` spends almost all its time in framework overhead (graph building, per-tensor
+optimizer bookkeeping). Here one step is eleven tensor operations on preallocated buffers, and the
+Adam update of the flat parameter vector is one fused kernel. ``bench/bench_trainer.py`` measures
+the two side by side, and ``tests/policies/test_trainer.py`` checks the gradients against autograd
+and the update against ``torch.optim.Adam``.
+
+For a minibatch ``(x_i, y_i, w_i)``, ``i = 1..m``, the loss and its gradients are
+
+    L = (1/m) sum_i w_i * BCE(f(x_i), y_i)
+    dL/df_i = w_i (sigmoid(f_i) - y_i) / m =: delta_i
+    dL/dw2 = H^T delta,    dL/db2 = sum_i delta_i,          H = relu(X W1 + b1)
+    dL/dW1 = X^T D,        dL/db1 = sum_i D_i,              D = (delta w2^T) * 1[X W1 + b1 > 0]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from service.policies.network import MLP
+
+# torch.optim.Adam(fused=True) calls this kernel; it is there on the pinned torch (2.13), and the
+# plain in-place update below is the same arithmetic for a torch that lacks it.
+_fused_adam = getattr(torch, "_fused_adam_", None)
+
+
+class Trainer:
+    """Minibatch Adam for :class:`MLP`, fresh optimizer state at every call.
+
+    Parameters
+    ----------
+    lr
+        Adam learning rate (0.01 in the authors' code).
+    batch_size
+        Minibatch size (32).
+    betas, eps
+        Adam's moment decay rates and denominator guard (PyTorch's defaults).
+
+    Notes
+    -----
+    A fresh optimizer per call follows the authors' code (their Adam moments do not carry over
+    from batch to batch); the weights do carry over, so each call continues the last fit.
+    """
+
+    def __init__(
+        self,
+        lr: float = 0.01,
+        batch_size: int = 32,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ):
+        self.lr = lr
+        self.batch_size = batch_size
+        self.betas = betas
+        self.eps = eps
+
+    @torch.no_grad()
+    def fit(
+        self,
+        net: MLP,
+        X: torch.Tensor,
+        y: torch.Tensor,
+        rows: np.ndarray | int,
+        steps: int,
+        rng: np.random.Generator,
+        weight: torch.Tensor | None = None,
+    ) -> None:
+        """Run ``steps`` Adam steps on minibatches drawn uniformly with replacement.
+
+        Parameters
+        ----------
+        net
+            Trained in place.
+        X, y, weight
+            Storage tensors of shape ``(N, d)``, ``(N,)``, ``(N,)``; only ``rows`` of them are
+            used, so a caller can train on a prefix or a subset without copying.
+        rows
+            Either a count ``n`` (train on rows ``0..n-1``) or an array of row indices.
+        steps
+            Number of Adam steps.
+        rng
+            Draws the minibatch indices, so a seeded policy trains reproducibly.
+        weight
+            Per-row loss weights, or None for all ones.
+        """
+        if steps <= 0:
+            return
+        m, (beta1, beta2) = self.batch_size, self.betas
+        if isinstance(rows, int | np.integer):
+            draws = rng.integers(0, int(rows), size=(steps, m))
+        else:
+            draws = np.asarray(rows)[rng.integers(0, len(rows), size=(steps, m))]
+        draws = torch.from_numpy(draws)
+
+        d, h = net.n_features, net.hidden
+        theta = net.theta
+        W1, b1, w2, b2 = net.W1, net.b1, net.w2, net.b2
+        grad = torch.zeros_like(theta)
+        grad_W1, grad_b1 = grad[: d * h].view(d, h), grad[d * h : d * h + h]
+        grad_w2, grad_b2 = grad[d * h + h : d * h + 2 * h], grad[-1:]
+        exp_avg, exp_avg_sq = torch.zeros_like(theta), torch.zeros_like(theta)
+        step_count = torch.zeros(())
+        denom = torch.empty_like(theta)
+        xb, yb, wb = torch.empty(m, d), torch.empty(m), torch.empty(m)
+        pre, hidden, delta_hidden, delta = (
+            torch.empty(m, h),
+            torch.empty(m, h),
+            torch.empty(m, h),
+            torch.empty(m),
+        )
+
+        for step in range(steps):
+            idx = draws[step]
+            torch.index_select(X, 0, idx, out=xb)
+            torch.index_select(y, 0, idx, out=yb)
+            # forward: pre = X W1 + b1, H = relu(pre), f = H w2 + b2
+            torch.addmm(b1, xb, W1, out=pre)
+            torch.clamp_min(pre, 0, out=hidden)
+            torch.addmv(b2, hidden, w2, out=delta)
+            # delta = w * (sigmoid(f) - y) / m
+            delta.sigmoid_().sub_(yb).mul_(1 / m)
+            if weight is not None:
+                delta.mul_(torch.index_select(weight, 0, idx, out=wb))
+            # backward
+            torch.mv(hidden.t(), delta, out=grad_w2)
+            torch.sum(delta, 0, keepdim=True, out=grad_b2)
+            torch.mul(delta[:, None], w2, out=delta_hidden).mul_(pre > 0)
+            torch.mm(xb.t(), delta_hidden, out=grad_W1)
+            torch.sum(delta_hidden, 0, out=grad_b1)
+            # Adam: m <- b1 m + (1-b1) g; v <- b2 v + (1-b2) g^2;
+            #       theta <- theta - lr / (1-b1^t) * m / (sqrt(v / (1-b2^t)) + eps)
+            step_count += 1
+            if _fused_adam is not None:
+                _fused_adam(
+                    [theta], [grad], [exp_avg], [exp_avg_sq], [], [step_count],
+                    lr=self.lr, beta1=beta1, beta2=beta2, weight_decay=0.0, eps=self.eps,
+                    amsgrad=False, maximize=False,
+                )  # fmt: skip
+            else:
+                t = step + 1
+                exp_avg.lerp_(grad, 1 - beta1)
+                exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+                torch.sqrt(exp_avg_sq, out=denom).div_((1 - beta2**t) ** 0.5).add_(self.eps)
+                theta.addcdiv_(exp_avg, denom, value=-self.lr / (1 - beta1**t))

@@ -1,0 +1,180 @@
+"""The ``Dataset`` container, the shared table encoding, and data-folder lookup."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+DATA_DIR_ENV = "PLOT_DATA_DIR"
+DEFAULT_DATA_DIR = Path("data")
+
+
+@dataclass(frozen=True, eq=False)
+class Dataset:
+    """A binary-labelled data set ready for the replay simulator.
+
+    ``eq=False`` keeps identity equality and hashing: field-wise ``==`` on arrays is ambiguous.
+
+    Attributes
+    ----------
+    name : str
+        The spec it was loaded from (``"adult"``, ``"csv:/path/file.csv"``, ...).
+    X : np.ndarray
+        Features, float32, shape ``(n, d)``, C-contiguous.
+    y : np.ndarray
+        Labels, int64, shape ``(n,)``, values in {0, 1}; 1 = repays / positive class.
+    feature_names : list[str]
+        One name per column of ``X``.
+    mu : np.ndarray or None
+        float64 ``(n,)``, the true ``P(y = 1 | x)`` where known (generated sets), else None.
+    """
+
+    name: str
+    X: np.ndarray
+    y: np.ndarray
+    feature_names: list[str]
+    mu: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        # Fail at construction rather than deep inside a replay.
+        if self.X.dtype != np.float32 or self.X.ndim != 2 or not self.X.flags.c_contiguous:
+            raise ValueError(
+                f"{self.name}: X must be a C-contiguous 2-D float32 array, "
+                f"got {self.X.dtype} with shape {self.X.shape}"
+            )
+        n, d = self.X.shape
+        if self.y.dtype != np.int64 or self.y.shape != (n,):
+            raise ValueError(
+                f"{self.name}: y must be int64 of shape ({n},), "
+                f"got {self.y.dtype} with shape {self.y.shape}"
+            )
+        if n and not np.isin(self.y, (0, 1)).all():
+            raise ValueError(f"{self.name}: y must only hold 0 and 1")
+        if len(self.feature_names) != d:
+            raise ValueError(
+                f"{self.name}: {len(self.feature_names)} feature names for {d} feature columns"
+            )
+        if self.mu is not None and (self.mu.dtype != np.float64 or self.mu.shape != (n,)):
+            raise ValueError(
+                f"{self.name}: mu must be float64 of shape ({n},), "
+                f"got {self.mu.dtype} with shape {self.mu.shape}"
+            )
+
+    @property
+    def n_rows(self) -> int:
+        """Number of rows ``n``."""
+        return int(self.X.shape[0])
+
+    @property
+    def n_features(self) -> int:
+        """Number of feature columns ``d``."""
+        return int(self.X.shape[1])
+
+
+def data_dir() -> Path:
+    """Return the folder holding the ``adult/``, ``bank/`` and ``mnist/`` sub-folders.
+
+    Returns
+    -------
+    Path
+        ``$PLOT_DATA_DIR`` if that variable is set and non-empty, else ``Path("data")``
+        (relative to the current working directory). From the project root the shared
+        copy is ``../shared/datasets``.
+    """
+    configured = os.environ.get(DATA_DIR_ENV, "").strip()
+    return Path(configured) if configured else DEFAULT_DATA_DIR
+
+
+def resolve_data_dir(folder: Path | str | None) -> Path:
+    """Return ``folder`` as a ``Path`` if given, else :func:`data_dir`."""
+    return Path(folder) if folder is not None else data_dir()
+
+
+def require_file(path: Path, dataset: str, source: str) -> Path:
+    """Return ``path`` if it is a file, else raise a ``FileNotFoundError`` that says what to do.
+
+    Parameters
+    ----------
+    path : Path
+        The exact file looked for.
+    dataset : str
+        Human name of the data set, e.g. ``"UCI Adult"``.
+    source : str
+        Where to download it.
+
+    Raises
+    ------
+    FileNotFoundError
+        Naming the path, the data set, its source, and ``PLOT_DATA_DIR``.
+    """
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{dataset} file not found: {path}. Download it from {source} and place it there, "
+            f"or set {DATA_DIR_ENV} to the folder holding adult/, bank/ and mnist/ "
+            f"(unset, it defaults to '{DEFAULT_DATA_DIR}' in the working directory)."
+        )
+    return path
+
+
+def encode_table(
+    frame: pd.DataFrame,
+    numeric_columns: Sequence[str],
+    categorical_columns: Sequence[str],
+    *,
+    missing_category: str = "missing",
+) -> tuple[np.ndarray, list[str]]:
+    """Encode a table as standardised numerics followed by one-hot categoricals.
+
+    Numeric columns are standardised with the whole table's mean and (population) standard
+    deviation; a constant column's std is taken as 1, and missing values become the mean
+    (0 after standardising). Categorical values are stripped strings, missing values become
+    ``missing_category``; each column expands to one indicator per category, in sorted order.
+
+    Parameters
+    ----------
+    frame : pd.DataFrame
+        The table, features only (no label column).
+    numeric_columns, categorical_columns : Sequence[str]
+        Which columns to encode and how, in output order.
+    missing_category : str
+        Category given to missing categorical values.
+
+    Returns
+    -------
+    X : np.ndarray
+        float32, C-contiguous, shape ``(n, n_numeric + total categories)``.
+    feature_names : list[str]
+        ``col`` for numerics, ``col=value`` for indicators.
+    """
+    n = len(frame)
+    blocks: list[np.ndarray] = []
+    names: list[str] = []
+
+    for column in numeric_columns:
+        values = pd.to_numeric(frame[column]).to_numpy(dtype=np.float64, na_value=np.nan)
+        present = ~np.isnan(values)
+        mean = float(values[present].mean()) if present.any() else 0.0
+        values = np.where(present, values, mean)
+        std = float(values.std())
+        standardised = (values - mean) / (std if std > 0 else 1.0)
+        blocks.append(standardised.astype(np.float32)[:, None])
+        names.append(column)
+
+    for column in categorical_columns:
+        series = frame[column]
+        text = series.where(series.notna(), missing_category).astype(str).str.strip()
+        codes, categories = pd.factorize(text, sort=True)
+        one_hot = np.zeros((n, len(categories)), dtype=np.float32)
+        one_hot[np.arange(n), codes] = 1.0
+        blocks.append(one_hot)
+        names.extend(f"{column}={category}" for category in categories)
+
+    if not blocks:
+        return np.zeros((n, 0), dtype=np.float32), names
+    X = np.ascontiguousarray(np.hstack(blocks))
+    return X, names
