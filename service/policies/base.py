@@ -157,6 +157,15 @@ class Policy(ABC):
         self._buffer.append(X, y)
         self._on_learn(X)
 
+    def restore_labelled(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
+        """Put back rows whose effect is already in a loaded checkpoint (buffer only).
+
+        After ``load_state_dict``, rows learnt before the checkpoint go through here and rows
+        learnt after it through ``learn``, in their original order, which rebuilds exactly the
+        state of a policy that never stopped.
+        """
+        self._buffer.append(self._as_features(X), y)
+
     @property
     def model_version(self) -> int:
         """How many times the base model has been trained."""

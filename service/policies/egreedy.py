@@ -55,7 +55,7 @@ class EpsilonGreedy(Policy):
     ):
         if schedule not in ("linear", "exponential"):
             raise ValueError(f"schedule must be 'linear' or 'exponential', got {schedule!r}")
-        if not (0 < epsilon_end and epsilon_start <= 1):
+        if not (epsilon_end > 0 and epsilon_start <= 1):
             raise ValueError("need 0 < epsilon_end and epsilon_start <= 1")
         super().__init__(n_features, hidden, lr, steps, batch_size, seed)
         self.epsilon_start = epsilon_start

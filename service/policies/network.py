@@ -97,10 +97,15 @@ class MLP:
         )
 
     @torch.no_grad()
-    def logit_gradients(self, X: torch.Tensor) -> torch.Tensor:
-        """The full per-row gradient ``d f(x) / d theta``, shape ``(n, |theta|)``."""
+    def squared_gradient_sum(self, X: torch.Tensor) -> torch.Tensor:
+        """``sum_rows g(x)^2`` elementwise, ``g(x) = d f(x) / d theta``, shape ``(|theta|,)``.
+
+        For ``W1`` the per-row gradient is ``x a^T`` (``a = w2 * 1[pre > 0]``), so the sum of its
+        squares is ``(X^2)^T (A^2)``; no ``(n, |theta|)`` matrix is formed.
+        """
         pre = torch.addmm(self.b1, X, self.W1)
-        active = (pre > 0) * self.w2
-        grad_W1 = (X[:, :, None] * active[:, None, :]).flatten(1)
-        ones = torch.ones(len(X), 1)
-        return torch.cat([grad_W1, active, pre.clamp_min(0), ones], dim=1)
+        a_sq = ((pre > 0) * self.w2).square()
+        return torch.cat([
+            (X.square().T @ a_sq).flatten(), a_sq.sum(0),
+            pre.clamp_min(0).square().sum(0), torch.tensor([float(len(X))]),
+        ])  # fmt: skip

@@ -61,7 +61,7 @@ class NeuralUCB(Policy):
         self._z_diag = torch.full_like(self._model.theta, lam)
 
     def _on_learn(self, X: torch.Tensor) -> None:
-        self._z_diag += self._model.logit_gradients(X).square_().sum(0) / self.hidden
+        self._z_diag += self._model.squared_gradient_sum(X) / self.hidden
 
     def _decide(self, X: torch.Tensor) -> Decisions:
         logits = self._model.logits(X)

@@ -1,0 +1,132 @@
+"""Time one PLOT batch (decide + base training + clone training, batch 32) against buffer size.
+
+    python bench/bench_plot_step.py            # the table
+    python bench/bench_plot_step.py --regret   # also: regret with the fast vs a plain trainer
+
+Rows: the project's trainer (hand-written gradients, fused Adam) and, for comparison, a plain
+torch loop (nn.Sequential + autograd + torch.optim.Adam), both at the authors' budget of 100
+base and 800 clone Adam steps of minibatch 32. Features are Adult's (d = 108) when
+PLOT_DATA_DIR holds it, else Gaussian noise of the same width.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from service.policies import PLOT
+from service.policies.network import MLP
+
+
+class PlainTorchTrainer:
+    """The textbook loop, as a drop-in for ``service.policies.trainer.Trainer``."""
+
+    def __init__(self, lr: float = 0.01, batch_size: int = 32):
+        self.lr, self.batch_size = lr, batch_size
+
+    def fit(self, net: MLP, X, y, rows, steps, rng, weight=None) -> None:
+        d, h = net.n_features, net.hidden
+        module = torch.nn.Sequential(torch.nn.Linear(d, h), torch.nn.ReLU(), torch.nn.Linear(h, 1))
+        with torch.no_grad():
+            module[0].weight.copy_(net.W1.T), module[0].bias.copy_(net.b1)
+            module[2].weight.copy_(net.w2[None]), module[2].bias.copy_(net.b2)
+        optimizer = torch.optim.Adam(module.parameters(), lr=self.lr)
+        if isinstance(rows, int | np.integer):
+            draws = rng.integers(0, int(rows), size=(steps, self.batch_size))
+        else:
+            draws = np.asarray(rows)[rng.integers(0, len(rows), size=(steps, self.batch_size))]
+        for idx in torch.from_numpy(draws):
+            losses = torch.nn.functional.binary_cross_entropy_with_logits(
+                module(X[idx]).squeeze(1), y[idx], reduction="none")  # fmt: skip
+            loss = (losses * weight[idx]).mean() if weight is not None else losses.mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        with torch.no_grad():
+            W1, b1, W2, b2 = (p.detach() for p in module.parameters())
+            net.theta.copy_(torch.cat([W1.T.flatten(), b1, W2.flatten(), b2]))
+
+
+def features() -> tuple[np.ndarray, np.ndarray, str]:
+    try:
+        from simulator.datasets import load_dataset
+
+        adult = load_dataset("adult")
+        return adult.X, adult.y, "adult"
+    except FileNotFoundError:
+        rng = np.random.default_rng(0)
+        return rng.standard_normal((48_842, 108)).astype(np.float32), rng.integers(0, 2, 48_842), \
+            "gaussian"  # fmt: skip
+
+
+def time_batches(policy: PLOT, X: np.ndarray, repeats: int, rng: np.random.Generator) -> list[float]:
+    times = []
+    for _ in range(repeats):
+        batch = X[rng.integers(0, len(X), size=32)]
+        started = time.perf_counter()
+        policy.decide(batch)
+        times.append((time.perf_counter() - started) * 1000)
+    return times
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--regret", action="store_true", help="also compare regret of trainers")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    X, y, source = features()
+    rng = np.random.default_rng(0)
+    print(f"features: {source}, d = {X.shape[1]}; torch threads {args.threads}; "
+          f"{args.repeats} batches per cell; epsilon = 1 so every batch trains the clone\n")
+    print("| trainer | labelled rows | median ms / PLOT batch | p90 ms | clone trained |")
+    print("|---|---|---|---|---|")
+    for trainer in ("fast", "plain torch"):
+        for n_labelled in (1_000, 10_000, 60_000):
+            # epsilon = 1: the clone is trained every batch (the worst case, and the timed one)
+            policy = PLOT(X.shape[1], epsilon=1.0, seed=0)
+            if trainer != "fast":
+                policy._trainer = PlainTorchTrainer()
+            rows = rng.integers(0, len(X), size=n_labelled)
+            policy.learn(X[rows], y[rows])
+            repeats = args.repeats if trainer == "fast" else max(3, args.repeats // 6)
+            time_batches(policy, X, 2, rng)  # warm-up
+            times = time_batches(policy, X, repeats, rng)
+            trained = policy._optimistic_model is not policy._model
+            print(f"| {trainer} | {n_labelled:,} | {statistics.median(times):.1f} "
+                  f"| {np.percentile(times, 90):.1f} | {trained} |", flush=True)
+    if args.regret:
+        regret_check()
+
+
+def regret_check(seeds: int = 3, steps: int = 200) -> None:
+    """Same protocol, same seeds, both trainers: regret should agree within seed noise."""
+    from simulator.baseline import fit_baseline
+    from simulator.clients import LocalClient
+    from simulator.datasets import load_dataset
+    from simulator.protocol import Episode, run_episode
+
+    adult = load_dataset("adult")
+    baseline = fit_baseline(adult)
+    print(f"\nregret on adult, T = {steps}, B = 32, PLOT defaults, seeds 0..{seeds - 1}\n")
+    print("| trainer | regret per seed | mean |")
+    print("|---|---|---|")
+    for trainer in ("fast", "plain torch"):
+        regrets = []
+        for seed in range(seeds):
+            policy = PLOT(adult.n_features, seed=seed)
+            if trainer != "fast":
+                policy._trainer = PlainTorchTrainer()
+            record = run_episode(LocalClient(policy), adult, baseline, Episode(steps, 32, seed))
+            regrets.append(record["regret"])
+        print(f"| {trainer} | {', '.join(f'{r:.0f}' for r in regrets)} | {np.mean(regrets):.1f} |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()

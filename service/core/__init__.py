@@ -1,0 +1,1 @@
+"""Settings and domain errors shared by the service's layers."""

@@ -1,0 +1,48 @@
+"""The server's settings: one pydantic-settings class, read from ``PLOT_*`` environment variables.
+
+The command line (:mod:`service.cli`) overrides them; tests build a :class:`Settings` directly.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Everything the server can be configured with.
+
+    Every field is read from the environment variable of the same name in capitals with the
+    prefix ``PLOT_``, e.g. ``PLOT_DATABASE_URL``, ``PLOT_API_KEY``.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="PLOT_", extra="ignore")
+
+    database_url: str = Field(
+        "sqlite:///plot.db",
+        description="Any SQLAlchemy URL; a SQLite file by default (WAL mode).",
+    )
+    api_key: str | None = Field(
+        None, description="When set, every route but the health checks needs 'Bearer <key>'."
+    )
+    default_policy: str | None = Field(
+        None,
+        description=(
+            "JSON of a policy creation body, e.g. "
+            '\'{"name":"default","algorithm":"plot","features":8}\': created at start-up if '
+            "missing and served by POST /decide and POST /feedback."
+        ),
+    )
+    max_batch: int = Field(1024, ge=1, description="Most applicants in one decide request.")
+    max_body_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest request body (413).")
+    max_outcomes_per_request: int = Field(10_000, ge=1, description="Most outcomes per feedback.")
+    # Tiny matmuls (d x 40) are slower multi-threaded: the thread pool costs more than it saves.
+    torch_threads: int = Field(1, ge=1, description="torch.set_num_threads at start-up.")
+    sqlite_synchronous: Literal["OFF", "NORMAL", "FULL", "EXTRA"] = Field(
+        "FULL", description="SQLite PRAGMA synchronous: FULL makes every commit durable."
+    )
+    log_level: str = Field("INFO", description="Python logging level of the 'service' loggers.")
+    host: str = Field("127.0.0.1", description="Interface uvicorn binds (plot-server).")
+    port: int = Field(8000, ge=0, le=65535, description="Port uvicorn listens on (plot-server).")

@@ -1,0 +1,23 @@
+"""``python -m simulator experiment ...`` (in process) or ``python -m simulator replay ...``
+(over HTTP against the server)."""
+
+from __future__ import annotations
+
+import sys
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    commands = ("experiment", "replay")
+    if not argv or argv[0] not in commands:
+        print(f"usage: python -m simulator {{{','.join(commands)}}} [--help | flags]")
+        raise SystemExit(2)
+    if argv[0] == "experiment":
+        from simulator.experiment import main as run
+    else:
+        from simulator.replay import main as run
+    run(argv[1:])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,39 @@
+"""How the protocol loop talks to a policy: in process, or over HTTP to the server."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+
+from service.policies import Decisions, Policy, limit_exploration
+
+
+class PolicyClient(Protocol):
+    """The two calls a lender makes."""
+
+    def decide(self, X: np.ndarray) -> tuple[list[Any], Decisions]:
+        """Decisions for a batch, and an id per applicant to report its outcome under."""
+        ...
+
+    def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
+        """Outcomes (``y = 1`` repaid) of accepted applicants ``ids`` (rows ``X``)."""
+        ...
+
+
+class LocalClient:
+    """A policy object in this process, used exactly as the server uses it."""
+
+    def __init__(self, policy: Policy, max_exploratory: int | None = None):
+        self.policy = policy
+        self.max_exploratory = max_exploratory
+        self._next_id = 0
+
+    def decide(self, X: np.ndarray) -> tuple[list[Any], Decisions]:
+        decisions = limit_exploration(self.policy.decide(X), self.max_exploratory)
+        ids = list(range(self._next_id, self._next_id + len(X)))
+        self._next_id += len(X)
+        return ids, decisions
+
+    def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
+        self.policy.learn(X, y)

@@ -1,0 +1,134 @@
+"""The benchmark protocol's loop (shared/docs/PROTOCOL.md), written once for every client.
+
+For t = 1..T: draw a batch of B applicants, let the policy decide, collect reward
+``a (2y - 1)``, and hand the labels of accepted applicants back (now or later). Regret is
+counted decision by decision against the full-data baseline.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from simulator.baseline import Baseline
+from simulator.clients import PolicyClient
+from simulator.datasets import Dataset
+from simulator.delays import DelayQueue
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One run of the protocol: the knobs that are not the policy's."""
+
+    steps: int = 2000
+    batch: int = 32
+    seed: int = 0
+    delay: str = "0"
+    order: str = "iid"
+
+
+def batches(dataset: Dataset, episode: Episode, rng: np.random.Generator):
+    """Row indices of each batch: i.i.d. with replacement, or each row once in file order."""
+    n = len(dataset.y)
+    if episode.order == "iid":
+        for _ in range(episode.steps):
+            yield rng.integers(0, n, size=episode.batch)
+    elif episode.order == "file":
+        for start in range(0, min(n, episode.steps * episode.batch), episode.batch):
+            yield np.arange(start, min(start + episode.batch, n))
+    else:
+        raise ValueError(f"order must be 'iid' or 'file', got {episode.order!r}")
+
+
+def run_episode(
+    client: PolicyClient,
+    dataset: Dataset,
+    baseline: Baseline,
+    episode: Episode,
+    on_batch: Callable[[int], None] | None = None,
+    schedule: Iterable[np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """Play one episode and return its record (the fields of results.jsonl).
+
+    ``schedule`` replaces the protocol's batch draws with given row indices (a scenario such as a
+    context shift); ``on_batch(t)`` is called after each batch (progress bars, snapshots).
+    """
+    started = time.perf_counter()
+    sampler = np.random.default_rng(episode.seed)
+    delays = DelayQueue(episode.delay, np.random.default_rng((episode.seed, 1)))
+    y_reward = 2.0 * dataset.y - 1.0  # +1 repaid, -1 default
+    mu_reward = None if dataset.mu is None else 2.0 * dataset.mu - 1.0
+
+    regret_curve, reward_curve, pseudo_curve = [], [], []
+    regret = reward = pseudo_regret = 0.0
+    n_decided = n_accepted = n_exploratory = 0
+    # pseudo-labelled points by true label: [negatives, positives], and how many were accepted
+    pseudo_seen, pseudo_accepted = np.zeros(2, int), np.zeros(2, int)
+
+    if schedule is None:
+        schedule = batches(dataset, episode, sampler)
+    for t, rows in enumerate(schedule):
+        due = delays.pop_due(t)
+        if due:
+            ids, due_rows = zip(*due, strict=True)
+            due_rows = np.array(due_rows)
+            client.feedback(list(ids), dataset.X[due_rows], dataset.y[due_rows])
+
+        ids, decisions = client.decide(dataset.X[rows])
+        a = decisions.accept.astype(float)
+        # r_policy = a (2y - 1); r_baseline = a* (2y - 1); regret = sum r_baseline - r_policy
+        r_policy = a * y_reward[rows]
+        r_baseline = baseline.accept[rows] * y_reward[rows]
+        regret += float((r_baseline - r_policy).sum())
+        reward += float(r_policy.sum())
+        if mu_reward is not None:
+            # pseudo-regret: max(0, 2mu - 1) - a (2mu - 1)
+            pseudo_regret += float((np.maximum(0, mu_reward[rows]) - a * mu_reward[rows]).sum())
+        n_decided += len(rows)
+        n_accepted += int(a.sum())
+        n_exploratory += int(decisions.exploratory.sum())
+        labels = dataset.y[rows]
+        np.add.at(pseudo_seen, labels[decisions.pseudo_labelled], 1)
+        np.add.at(pseudo_accepted, labels[decisions.pseudo_labelled & decisions.accept], 1)
+
+        accepted = np.flatnonzero(decisions.accept)
+        delays.push(t, [(ids[i], rows[i]) for i in accepted])
+        regret_curve.append(round(regret, 3))
+        reward_curve.append(round(reward, 3))
+        pseudo_curve.append(pseudo_accepted / np.maximum(pseudo_seen, 1))
+        if on_batch is not None:
+            on_batch(t)
+
+    n_batches = len(regret_curve)
+    rates = pseudo_accepted / np.maximum(pseudo_seen, 1)
+    every_10th = np.array(pseudo_curve[9::10]).reshape(-1, 2)
+    return {
+        "dataset": dataset.name,
+        "seed": episode.seed,
+        "steps": n_batches,
+        "batch": episode.batch,
+        "delay": episode.delay,
+        "order": episode.order,
+        "regret": regret,
+        # the authors' figures sum batch-mean regret over every 10th batch: about R(T)/(10 B)
+        "regret_paper_units": regret / (10 * episode.batch),
+        "pseudo_regret": None if mu_reward is None else pseudo_regret,
+        "reward": reward,
+        "accept_rate": n_accepted / max(n_decided, 1),
+        "exploratory_accepts": n_exploratory,
+        "baseline_accuracy": baseline.accuracy,
+        "pseudo_labelled_pos": int(pseudo_seen[1]),
+        "pseudo_labelled_neg": int(pseudo_seen[0]),
+        "pseudo_accept_rate_pos": float(rates[1]) if pseudo_seen[1] else None,
+        "pseudo_accept_rate_neg": float(rates[0]) if pseudo_seen[0] else None,
+        "pseudo_accept_curve_pos": [round(float(r), 4) for r in every_10th[:, 1]],
+        "pseudo_accept_curve_neg": [round(float(r), 4) for r in every_10th[:, 0]],
+        "outcomes_undelivered": len(delays),
+        "wall_s": time.perf_counter() - started,
+        "regret_curve": regret_curve,
+        "reward_curve": reward_curve,
+    }

@@ -1,0 +1,125 @@
+"""Results into a table and plots: summary.md, regret.png, pseudo_labels.png."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+
+def _mean_std(values: list[float | None]) -> str:
+    present = [v for v in values if v is not None]
+    if not present:
+        return "-"
+    return f"{np.mean(present):.2f} ± {np.std(present):.2f}"
+
+
+def group_runs(records: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """Runs by (data set, policy label), in first-seen order, seeds sorted."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for record in records:
+        groups[(record["dataset"], record["policy"])].append(record)
+    return {key: sorted(runs, key=lambda r: r["seed"]) for key, runs in groups.items()}
+
+
+def summary_table(records: list[dict[str, Any]]) -> str:
+    """Markdown table, mean ± std over seeds."""
+    header = (
+        "| data set | policy | seeds | regret R(T) | paper units | reward | accept rate "
+        "| pseudo-regret | pseudo acc. y=1 | pseudo acc. y=0 | wall s/run |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    rows = []
+    for (dataset, policy), runs in group_runs(records).items():
+        col = lambda key: [r[key] for r in runs]  # noqa: E731
+        rows.append(
+            f"| {dataset} | {policy} | {len(runs)} | {_mean_std(col('regret'))} "
+            f"| {_mean_std(col('regret_paper_units'))} | {_mean_std(col('reward'))} "
+            f"| {np.mean(col('accept_rate')):.3f} | {_mean_std(col('pseudo_regret'))} "
+            f"| {_mean_std(col('pseudo_accept_rate_pos'))} "
+            f"| {_mean_std(col('pseudo_accept_rate_neg'))} | {np.mean(col('wall_s')):.1f} |"
+        )
+    return header + "\n".join(rows) + "\n"
+
+
+def best_of_grid(records: list[dict[str, Any]]) -> str:
+    """Per data set and algorithm, the variant (e.g. NeuralUCB's nu) of lowest mean regret."""
+    best: dict[tuple[str, str], tuple[float, str, int]] = {}
+    for (dataset, policy), runs in group_runs(records).items():
+        key = (dataset, runs[0]["algorithm"])
+        mean = float(np.mean([r["regret"] for r in runs]))
+        if key not in best or mean < best[key][0]:
+            best[key] = (mean, policy, len(runs))
+    lines = ["| data set | algorithm | best variant | mean regret |", "|---|---|---|---|"]
+    lines += [
+        f"| {d} | {a} | {p} | {m:.1f} |" for (d, a), (m, p, _) in sorted(best.items())
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(records: list[dict[str, Any]], out: Path, title: str, command: str) -> None:
+    """summary.md and the plots for ``records`` into ``out``."""
+    accuracy = {r["dataset"]: r["baseline_accuracy"] for r in records}
+    settings = {(r["steps"], r["batch"], r["delay"], r["order"]) for r in records}
+    text = [f"# {title}", "", f"Command: `{command}`", ""]
+    text += [f"Settings (T, B, delay, order): {sorted(settings)}", ""]
+    text += ["Full-data baseline accuracy: " + ", ".join(
+        f"{d} {a:.4f}" for d, a in accuracy.items()), ""]  # fmt: skip
+    text += ["Regret is counted decision by decision against the full-data baseline; paper "
+             "units = R(T) / (10 B). Mean ± std over seeds.", ""]  # fmt: skip
+    text += [summary_table(records), "Best variant per algorithm:", "", best_of_grid(records)]
+    (out / "summary.md").write_text("\n".join(text))
+    plot_regret(records, out / "regret.png")
+    plot_pseudo_labels(records, out / "pseudo_labels.png")
+
+
+def plot_regret(records: list[dict[str, Any]], path: Path) -> None:
+    """Cumulative regret against batches, mean with ±1 std shaded (paper Fig. 1, top)."""
+    groups = group_runs(records)
+    datasets = list(dict.fromkeys(d for d, _ in groups))
+    fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 3.8), squeeze=False)
+    for ax, dataset in zip(axes[0], datasets, strict=True):
+        for (d, policy), runs in groups.items():
+            if d != dataset:
+                continue
+            length = min(len(r["regret_curve"]) for r in runs)
+            curves = np.array([r["regret_curve"][:length] for r in runs])
+            mean, std = curves.mean(0), curves.std(0)
+            t = np.arange(1, length + 1)
+            ax.plot(t, mean, label=policy)
+            ax.fill_between(t, mean - std, mean + std, alpha=0.2)
+        ax.set(title=dataset, xlabel="batch", ylabel="cumulative regret")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_pseudo_labels(records: list[dict[str, Any]], path: Path) -> None:
+    """For PLOT runs: cumulative acceptance of pseudo-labelled points with y=1 and y=0 (Fig. 1,
+    bottom). Nothing is drawn when no run pseudo-labelled anything."""
+    groups = {k: v for k, v in group_runs(records).items()
+              if any(r["pseudo_accept_curve_pos"] for r in v)}  # fmt: skip
+    if not groups:
+        return
+    fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.5), squeeze=False)
+    for ax, ((dataset, policy), runs) in zip(axes[0], groups.items(), strict=True):
+        for key, name in (("pseudo_accept_curve_pos", "y=1"), ("pseudo_accept_curve_neg", "y=0")):
+            length = min(len(r[key]) for r in runs)
+            curves = np.array([r[key][:length] for r in runs])
+            t = 10 * np.arange(1, length + 1)
+            mean, std = curves.mean(0), curves.std(0)
+            ax.plot(t, mean, label=f"pseudo-labelled, {name}")
+            ax.fill_between(t, mean - std, mean + std, alpha=0.2)
+        ax.set(title=f"{dataset}: {policy}", xlabel="batch", ylabel="P(accept), cumulative",
+               ylim=(0, 1.02))  # fmt: skip
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
