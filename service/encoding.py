@@ -1,4 +1,4 @@
-"""From applicants as clients send them (vectors, or JSON objects) to the float32 rows a policy sees.
+"""From applicants as clients send them (vectors or JSON objects) to the rows a policy sees.
 
 A policy has either a bare feature count (applicants are lists of that many numbers) or a schema of
 named fields. Categorical fields are one-hot encoded in the order their categories are listed.
@@ -16,7 +16,15 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import AllowInfNan, ConfigDict, Field, Strict, TypeAdapter, ValidationError, create_model
+from pydantic import (
+    AllowInfNan,
+    ConfigDict,
+    Field,
+    Strict,
+    TypeAdapter,
+    ValidationError,
+    create_model,
+)
 
 from service.core.errors import InvalidInput, Loc, Problem
 
@@ -134,8 +142,13 @@ class ApplicantEncoder:
         bad = ~np.isfinite(X) | (np.abs(X) > np.finfo(np.float32).max)
         if bad.any():
             rows, cols = np.nonzero(bad)
-            raise InvalidInput([
-                Problem((*APPLICANTS_LOC, int(r), name_of(int(c))),
-                        "value out of range for float32 (after scaling)", "value_out_of_range")
-                for r, c in zip(rows.tolist(), cols.tolist(), strict=True)
-            ])  # fmt: skip
+            raise InvalidInput(
+                [
+                    Problem(
+                        (*APPLICANTS_LOC, int(r), name_of(int(c))),
+                        "value out of range for float32 (after scaling)",
+                        "value_out_of_range",
+                    )
+                    for r, c in zip(rows.tolist(), cols.tolist(), strict=True)
+                ]
+            )

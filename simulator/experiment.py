@@ -14,6 +14,9 @@ import json
 import multiprocessing
 import os
 import random
+import shlex
+import sys
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -66,90 +69,106 @@ class Args:
     """output folder"""
 
 
+@dataclass(frozen=True)
+class Run:
+    """One cell of the grid: a policy on a data set with one seed."""
+
+    dataset: str
+    baseline: Baseline
+    label: str
+    algorithm: str
+    params: dict[str, Any]
+    seed: int
+
+
 def load(args: Args, name: str) -> Dataset:
-    """A data set by name; the csv options go with ``csv:PATH`` only."""
+    """A data set by name; the csv options go with ``csv:PATH`` only. Cached per process."""
     if not name.startswith("csv:"):
-        return load_dataset(name)
-    drop = tuple(c for c in args.drop.split(",") if c)
-    return _load_csv(name, args.label, args.positive, drop)
+        return _load(name)
+    return _load(name, args.label, args.positive, tuple(c for c in args.drop.split(",") if c))
 
 
 @functools.lru_cache(maxsize=4)
-def _load_csv(name: str, label: str | None, positive: str | None, drop: tuple[str, ...]) -> Dataset:
-    return load_dataset(name, label=label, positive=positive, drop=drop)
+def _load(name: str, label: str | None = None, positive: str | None = None,
+          drop: tuple[str, ...] = ()) -> Dataset:  # fmt: skip
+    if name.startswith("csv:"):
+        return load_dataset(name, label=label, positive=positive, drop=drop)
+    return load_dataset(name)
 
 
-_cached_dataset = functools.lru_cache(maxsize=4)(load_dataset)
+def plan(args: Args) -> list[Run]:
+    """Every run of the grid, with each data set's full-data baseline fitted once."""
+    global_params = parse_assignments(args.params)
+    policies = [(spec, *parse_policy(spec, global_params)) for spec in args.policies.split(",")]
+    check_global_params(global_params, [algorithm for _, algorithm, _ in policies])
+    runs = []
+    for name in [n for n in args.datasets.split(",") if n]:
+        dataset = load(args, name)
+        baseline = fit_baseline(dataset, steps=args.baseline_steps)
+        tqdm.write(f"{name}: n={len(dataset.y)} d={dataset.n_features} "
+                   f"full-data baseline accuracy {baseline.accuracy:.4f}")  # fmt: skip
+        runs += [Run(name, baseline, label, algorithm, params, seed)
+                 for label, algorithm, params in policies for seed in range(args.seeds)]  # fmt: skip
+    return runs
 
 
-def run_one(task: tuple[Args, str, Baseline, str, str, dict[str, Any], int]) -> dict[str, Any]:
-    """One (data set, policy, seed) run; executed in a worker process."""
-    args, dataset_name, baseline, label, algorithm, params, seed = task
-    # seeding: every generator the run could touch (the policies own private ones besides)
+def seed_everything(seed: int) -> None:
+    """Seed every global generator a run could touch (policies also own private ones)."""
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
 
-    dataset = load(args, dataset_name) if dataset_name.startswith("csv:") else _cached_dataset(
-        dataset_name
-    )
-    policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
-    episode = Episode(args.steps, args.batch, seed, args.delay, args.order)
-    record = run_episode(LocalClient(policy), dataset, baseline, episode)
-    return {"policy": label, "algorithm": algorithm, "params": params, **record}
+
+def run_in_process(job: tuple[Args, Run]) -> dict[str, Any]:
+    """One run, in a worker process."""
+    args, run = job
+    seed_everything(run.seed)
+    dataset = load(args, run.dataset)
+    policy = make_policy(run.algorithm, dataset.n_features, **{"seed": run.seed, **run.params})
+    episode = Episode(args.steps, args.batch, run.seed, args.delay, args.order)
+    record = run_episode(LocalClient(policy), dataset, run.baseline, episode)
+    return {"policy": run.label, "algorithm": run.algorithm, "params": run.params,
+            "client": "in-process", **record}  # fmt: skip
 
 
 def _init_worker() -> None:
     torch.set_num_threads(1)  # tiny matrices: threads cost more than they give
 
 
+def collect(records: Iterable[dict[str, Any]], total: int, out: Path) -> list[dict[str, Any]]:
+    """Write each record to results.jsonl as it comes, with a progress bar."""
+    collected = []
+    with (out / "results.jsonl").open("w") as sink:
+        for record in tqdm(records, total=total, desc="runs"):
+            collected.append(record)
+            sink.write(json.dumps(record) + "\n")
+            sink.flush()
+    return collected
+
+
+def command_line(subcommand: str, argv: list[str] | None) -> str:
+    words = sys.argv[1:] if argv is None else [subcommand, *argv]
+    return "python -m simulator " + " ".join(shlex.quote(w) for w in words)
+
+
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     args = parse_args(Args, argv, prog="python -m simulator experiment")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    global_params = parse_assignments(args.params)
-    policies = [(spec, *parse_policy(spec, global_params)) for spec in args.policies.split(",")]
-    check_global_params(global_params, [algorithm for _, algorithm, _ in policies])
-    dataset_names = [name for name in args.datasets.split(",") if name]
+    runs = plan(args)
+    jobs = [(args, run) for run in runs]
+    workers = min(args.workers or os.cpu_count() or 1, len(jobs))
+    if workers <= 1:
+        _init_worker()
+        records = collect(map(run_in_process, jobs), len(jobs), out)
+    else:
+        with multiprocessing.get_context("spawn").Pool(workers, _init_worker) as pool:
+            records = collect(pool.imap_unordered(run_in_process, jobs), len(jobs), out)
 
-    tasks = []
-    for name in tqdm(dataset_names, desc="baselines", leave=False):
-        dataset = load(args, name)
-        baseline = fit_baseline(dataset, steps=args.baseline_steps)
-        tqdm.write(f"{name}: n={len(dataset.y)} d={dataset.n_features} "
-                   f"baseline accuracy {baseline.accuracy:.4f}")  # fmt: skip
-        for label, algorithm, params in policies:
-            tasks += [(args, name, baseline, label, algorithm, params, s) for s in range(args.seeds)]
-
-    workers = args.workers or os.cpu_count() or 1
-    records: list[dict[str, Any]] = []
-    with (out / "results.jsonl").open("w") as sink:
-        if workers == 1:
-            _init_worker()
-            stream = map(run_one, tasks)
-        else:
-            pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_init_worker)
-            stream = pool.imap_unordered(run_one, tasks)
-        for record in tqdm(stream, total=len(tasks), desc="runs"):
-            records.append(record)
-            sink.write(json.dumps(record) + "\n")
-            sink.flush()
-        if workers != 1:
-            pool.close()
-            pool.join()
-
-    write_report(records, out, title="In-process experiment", command=_command(argv))
-    if "xor" in dataset_names:
+    write_report(records, out, "In-process experiment", command_line("experiment", argv))
+    if "xor" in args.datasets.split(","):
         from simulator.xor_figure import draw_xor_boundaries
 
         draw_xor_boundaries(out / "xor_boundary.png")
     print((out / "summary.md").read_text())
     return records
-
-
-def _command(argv: list[str] | None) -> str:
-    import shlex
-    import sys
-
-    words = sys.argv[1:] if argv is None else ["experiment", *argv]
-    return "python -m simulator " + " ".join(shlex.quote(w) for w in words)

@@ -40,7 +40,7 @@ def late_positives_schedule(
 
 
 def run_trap(
-    algorithm: str, seed: int, steps: int = 60, batch: int = 32, arrives_at: int = 3,
+    algorithm: str, seed: int, batches: int = 60, batch: int = 32, arrives_at: int = 3,
     snapshots: tuple[int, ...] = (), **params: float,
 ) -> tuple[dict, Policy, list[tuple[int, np.ndarray]], float]:  # fmt: skip
     """Run ``algorithm`` through the late-cluster scenario.
@@ -53,7 +53,7 @@ def run_trap(
     baseline = Baseline(accept=dataset.y == 1, accuracy=1.0)  # the clusters are separable
     policy = make_policy(algorithm, 2, seed=seed, **params)
     client = LocalClient(policy)
-    schedule = list(late_positives_schedule(clusters, steps, batch, arrives_at, seed))
+    schedule = list(late_positives_schedule(clusters, batches, batch, arrives_at, seed))
     grid = _grid()
     late_accepts: list[bool] = []
     frames: list[tuple[int, np.ndarray]] = []
@@ -63,7 +63,7 @@ def run_trap(
         ids, decisions = decide(X)
         t = len(tracked)
         tracked.append(t)
-        if t >= steps - steps // 3:
+        if t >= batches - batches // 3:
             late_accepts.extend(decisions.accept[dataset.y[schedule[t]] == 1])
         if t + 1 in snapshots:
             frames.append((t + 1, _deciding_logits(policy, grid)))
@@ -71,7 +71,8 @@ def run_trap(
 
     tracked: list[int] = []
     client.decide = tracking_decide  # type: ignore[method-assign]
-    record = run_episode(client, dataset, baseline, Episode(steps, batch, seed), schedule=schedule)
+    episode = Episode(batches, batch, seed)
+    record = run_episode(client, dataset, baseline, episode, schedule=schedule)
     return record, policy, frames, float(np.mean(late_accepts)) if late_accepts else 0.0
 
 
@@ -91,7 +92,7 @@ def draw_xor_boundaries(path: Path, seed: int = 0, snapshots: tuple[int, ...] = 
     dataset, grid = load_xor(seed=seed), _grid()
     fig, axes = plt.subplots(2, len(snapshots), figsize=(3.2 * len(snapshots), 6.4))
     for row, (algorithm, params) in enumerate((("greedy", {}), ("plot", {"epsilon": 0.1}))):
-        _, _, frames, late_rate = run_trap(algorithm, seed, steps=max(snapshots),
+        _, _, frames, late_rate = run_trap(algorithm, seed, batches=max(snapshots),
                                            snapshots=snapshots, **params)  # fmt: skip
         for ax, (t, logits) in zip(axes[row], frames, strict=True):
             side = int(np.sqrt(len(grid)))

@@ -30,8 +30,8 @@ class ServiceError(Exception):
     status_code = 400
 
     def __init__(self, problems: Sequence[Problem] | Problem):
-        self.problems: list[Problem] = [problems] if isinstance(problems, Problem) else list(
-            problems
+        self.problems: list[Problem] = (
+            [problems] if isinstance(problems, Problem) else list(problems)
         )
         super().__init__("; ".join(f"{list(p.loc)}: {p.msg}" for p in self.problems))
 

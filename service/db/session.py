@@ -57,5 +57,6 @@ def writer_sessions(engine: Engine) -> sessionmaker[Session]:
 
 def reader_sessions(engine: Engine) -> sessionmaker[Session]:
     """Sessions for read-only transactions (SQLite: a deferred BEGIN, a WAL snapshot)."""
-    return sessionmaker(engine.execution_options(**{BEGIN_MODE: "DEFERRED"}),
-                        expire_on_commit=False)  # fmt: skip
+    return sessionmaker(
+        engine.execution_options(**{BEGIN_MODE: "DEFERRED"}), expire_on_commit=False
+    )

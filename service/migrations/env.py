@@ -20,8 +20,10 @@ config = context.config
 target_metadata = Base.metadata
 
 # Only the command line configures logging: the server has its own and must keep it.
-if config.config_file_name is not None and not config.attributes.get("engine") and not (
-    config.attributes.get("url")
+if (
+    config.config_file_name is not None
+    and not config.attributes.get("engine")
+    and not (config.attributes.get("url"))
 ):
     fileConfig(config.config_file_name)
 
@@ -31,8 +33,9 @@ def _url() -> str:
 
 
 def run_migrations_offline() -> None:
-    context.configure(url=_url(), target_metadata=target_metadata, literal_binds=True,
-                      render_as_batch=True)  # fmt: skip
+    context.configure(
+        url=_url(), target_metadata=target_metadata, literal_binds=True, render_as_batch=True
+    )
     with context.begin_transaction():
         context.run_migrations()
 
@@ -44,8 +47,13 @@ def run_migrations_online() -> None:
         engine = create_db_engine(_url())
     try:
         with engine.connect() as connection:
-            context.configure(connection=connection, target_metadata=target_metadata,
-                              render_as_batch=True)  # fmt: skip
+            context.configure(
+                connection=connection,
+                target_metadata=target_metadata,
+                render_as_batch=True,
+                # our SQLite engine emits BEGIN itself, so SQLite DDL is transactional too
+                transactional_ddl=True,
+            )
             with context.begin_transaction():
                 context.run_migrations()
     finally:

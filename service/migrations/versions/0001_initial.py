@@ -58,9 +58,12 @@ def upgrade() -> None:
         "outcomes",
         sa.Column("id", sa.Integer(), primary_key=True),
         sa.Column(
-            "decision_id", sa.Integer(), sa.ForeignKey("decisions.id"), nullable=False,
+            "decision_id",
+            sa.Integer(),
+            sa.ForeignKey("decisions.id"),
+            nullable=False,
             unique=True,
-        ),  # fmt: skip
+        ),
         sa.Column("policy_id", sa.Integer(), sa.ForeignKey("policies.id"), nullable=False),
         sa.Column("repaid", sa.Boolean(), nullable=False),
         sa.Column("source", sa.String(16), nullable=False),
@@ -70,9 +73,7 @@ def upgrade() -> None:
     op.create_index("ix_outcomes_policy_id", "outcomes", ["policy_id", "id"])
     op.create_table(
         "checkpoints",
-        sa.Column(
-            "policy_id", sa.Integer(), sa.ForeignKey("policies.id"), primary_key=True
-        ),
+        sa.Column("policy_id", sa.Integer(), sa.ForeignKey("policies.id"), primary_key=True),
         sa.Column("state", sa.LargeBinary(), nullable=False),
         sa.Column("model_version", sa.Integer(), nullable=False),
         sa.Column("last_outcome_id", sa.Integer(), nullable=False),

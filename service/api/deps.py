@@ -1,0 +1,63 @@
+"""FastAPI dependencies: the app's settings, engine and store, and the API-key check."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from service.core.config import Settings
+from service.core.errors import Problem, Unauthorized
+from service.db.store import Store
+from service.engine import DecisionEngine
+from service.metrics import ServiceMetrics
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_engine(request: Request) -> DecisionEngine:
+    return request.app.state.engine
+
+
+def get_store(request: Request) -> Store:
+    return request.app.state.store
+
+
+def get_metrics(request: Request) -> ServiceMetrics:
+    return request.app.state.metrics
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+EngineDep = Annotated[DecisionEngine, Depends(get_engine)]
+StoreDep = Annotated[Store, Depends(get_store)]
+MetricsDep = Annotated[ServiceMetrics, Depends(get_metrics)]
+
+# auto_error=False: we answer 401 ourselves, in the service's error shape. Declaring the scheme
+# puts an "Authorize" button on /docs.
+_bearer = HTTPBearer(auto_error=False, description="The server's API key (PLOT_API_KEY).")
+
+
+def require_api_key(
+    settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    """With an API key configured, demand ``Authorization: Bearer <key>`` (401 otherwise)."""
+    if settings.api_key is None:
+        return
+    if credentials is None:
+        raise Unauthorized(
+            Problem(
+                ("header", "authorization"),
+                "missing 'Authorization: Bearer <key>'",
+                "missing_api_key",
+            )
+        )
+    if not hmac.compare_digest(credentials.credentials.encode(), settings.api_key.encode()):
+        raise Unauthorized(Problem(("header", "authorization"), "wrong API key", "invalid_api_key"))
+
+
+Authorized = [Depends(require_api_key)]

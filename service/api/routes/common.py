@@ -1,0 +1,48 @@
+"""Serialisers shared by the routers."""
+
+from __future__ import annotations
+
+from service.db.store import PolicyRecord, PolicyStats
+from service.engine import DecisionResult
+from service.schemas import (
+    DecideResponse,
+    DecisionOut,
+    ErrorResponse,
+    PolicyOut,
+    PolicyStatsOut,
+)
+
+
+def policy_out(record: PolicyRecord, stats: PolicyStats) -> PolicyOut:
+    return PolicyOut(
+        name=record.name,
+        algorithm=record.algorithm,
+        params=record.params,  # type: ignore[arg-type]
+        features=record.n_features,
+        applicant_schema=record.schema,
+        max_exploratory=record.max_exploratory,
+        outcome_deadline_seconds=record.outcome_deadline_seconds,
+        deadline_action=record.deadline_action,
+        created_at=record.created_at,
+        stats=PolicyStatsOut(
+            decisions=stats.decisions,
+            accepted=stats.accepted,
+            exploratory=stats.exploratory,
+            outcomes=stats.outcomes,
+            repaid=stats.repaid,
+            defaulted=stats.defaulted,
+            pending=stats.pending,
+            expired=stats.expired,
+            model_version=stats.model_version,
+            reward=stats.reward,
+        ),
+    )
+
+
+def decide_response(results: list[DecisionResult]) -> DecideResponse:
+    return DecideResponse(decisions=[DecisionOut(**vars(r)) for r in results])
+
+
+def errors(*codes: int) -> dict[int | str, dict[str, object]]:
+    """OpenAPI ``responses`` entries for the error statuses a route can answer."""
+    return {code: {"model": ErrorResponse} for code in codes}

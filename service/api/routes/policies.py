@@ -1,0 +1,69 @@
+"""/v1/policies: create, list and inspect policies; decide and feedback per policy."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, status
+
+from service.api.deps import Authorized, EngineDep
+from service.api.routes.common import decide_response, errors, policy_out
+from service.api.routes.feedback import feedback_response, outcome_items
+from service.schemas import (
+    DecideRequest,
+    DecideResponse,
+    FeedbackRequest,
+    FeedbackResponse,
+    PolicyCreate,
+    PolicyList,
+    PolicyOut,
+)
+
+router = APIRouter(
+    prefix="/v1/policies", tags=["policies"], dependencies=Authorized, responses=errors(401)
+)
+
+
+# Sync routes (plain def): FastAPI runs them in its thread pool, so training never blocks the
+# event loop; the engine's per-policy locks serialise requests on one policy.
+@router.post(
+    "", status_code=status.HTTP_201_CREATED, response_model=PolicyOut, responses=errors(409, 422)
+)
+def create_policy(body: PolicyCreate, engine: EngineDep) -> PolicyOut:
+    """Create a named policy. The same name again: 409."""
+    schema = body.applicant_schema.model_dump(exclude_none=True) if body.applicant_schema else None
+    record = engine.create_policy(
+        body.name,
+        body.algorithm,
+        body.params,
+        body.features,
+        schema,
+        body.max_exploratory,
+        body.outcome_deadline_seconds,
+        body.deadline_action,
+    )
+    return policy_out(record, engine.stats(record.id))
+
+
+@router.get("", response_model=PolicyList)
+def list_policies(engine: EngineDep) -> PolicyList:
+    """Every policy with its configuration and live stats."""
+    return PolicyList(policies=[policy_out(r, engine.stats(r.id)) for r in engine.list_policies()])
+
+
+@router.get("/{name}", response_model=PolicyOut, responses=errors(404))
+def get_policy(name: str, engine: EngineDep) -> PolicyOut:
+    """Configuration and stats: decisions, accepted, outcomes, pending, model_version, reward."""
+    record = engine.record(name)
+    return policy_out(record, engine.stats(record.id))
+
+
+@router.post("/{name}/decide", response_model=DecideResponse, responses=errors(404, 422))
+def decide(name: str, body: DecideRequest, engine: EngineDep) -> DecideResponse:
+    """Retrain as the policy prescribes, then decide each applicant (in order); every decision
+    is stored before the response is sent."""
+    return decide_response(engine.decide(name, body.applicants))
+
+
+@router.post("/{name}/feedback", response_model=FeedbackResponse, responses=errors(404, 409, 422))
+def policy_feedback(name: str, body: FeedbackRequest, engine: EngineDep) -> FeedbackResponse:
+    """Outcomes of this policy's decisions (an item of another policy: 404)."""
+    return feedback_response(body, engine.feedback(outcome_items(body), policy_name=name))

@@ -1,0 +1,654 @@
+"""THE persistence interface: every query and every commit of the service lives here.
+
+The engine calls small methods that each run one transaction. Writers take SQLite's write lock at
+BEGIN (see :mod:`service.db.session`), readers read a WAL snapshot. Nothing here knows HTTP or
+the policies; errors that a client caused are raised as :mod:`service.core.errors`.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+from sqlalchemy import Engine, case, func, insert, select, text, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from service.core.errors import Conflict, NotFound, Problem
+from service.db.models import CheckpointRow, DecisionRow, OutcomeRow, PolicyRow, utcnow
+from service.db.session import reader_sessions, writer_sessions
+
+# Rows per IN (...) list: well under every backend's bound-parameter limit.
+_CHUNK = 500
+
+
+def _chunks(items: Sequence[Any], size: int = _CHUNK) -> Iterator[Sequence[Any]]:
+    for start in range(0, len(items), size):
+        yield items[start : start + size]
+
+
+def new_id() -> str:
+    """A decision id or a learn-batch tag: 32 hex digits."""
+    return uuid.uuid4().hex
+
+
+def features_to_bytes(row: np.ndarray) -> bytes:
+    return np.ascontiguousarray(row, dtype="<f4").tobytes()
+
+
+def features_from_bytes(blobs: Sequence[bytes], n_features: int) -> np.ndarray:
+    if not blobs:
+        return np.zeros((0, n_features), np.float32)
+    return np.frombuffer(b"".join(blobs), dtype="<f4").reshape(len(blobs), n_features).copy()
+
+
+@dataclass(frozen=True)
+class PolicyRecord:
+    id: int
+    name: str
+    algorithm: str
+    params: dict[str, Any]
+    n_features: int
+    schema: dict[str, Any] | None
+    max_exploratory: int | None
+    outcome_deadline_seconds: float | None
+    deadline_action: str | None
+    created_at: datetime
+
+    @classmethod
+    def of(cls, row: PolicyRow) -> PolicyRecord:
+        return cls(
+            row.id,
+            row.name,
+            row.algorithm,
+            dict(row.params),
+            row.n_features,
+            row.applicant_schema,
+            row.max_exploratory,
+            row.outcome_deadline_seconds,
+            row.deadline_action,
+            row.created_at,
+        )
+
+
+@dataclass(frozen=True)
+class NewDecision:
+    """A decision to store, as returned to the client."""
+
+    public_id: str
+    accept: bool
+    p_base: float
+    p_decide: float
+    exploratory: bool
+    pseudo_labelled: bool
+    model_version: int
+    applicant: Any
+    features: bytes
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    state: bytes
+    model_version: int
+    last_outcome_id: int
+
+
+@dataclass(frozen=True)
+class OverdueDecisions:
+    """Accepted decisions past the outcome deadline, oldest first."""
+
+    ids: list[int]
+    X: np.ndarray
+
+
+@dataclass(frozen=True)
+class DeadlineResolution:
+    """What to do with overdue decisions in the decide transaction."""
+
+    ids: list[int]
+    action: str  # "default": store repaid=false (source "deadline"); "drop": mark expired
+    learn_batch: str
+
+
+@dataclass(frozen=True)
+class LabelledRows:
+    """A policy's training buffer as stored: in outcome-id order."""
+
+    outcome_ids: np.ndarray
+    X: np.ndarray
+    y: np.ndarray
+    learn_batches: list[str]
+
+
+@dataclass(frozen=True)
+class OutcomeItem:
+    decision_id: str
+    repaid: bool
+
+
+@dataclass
+class RecordedOutcomes:
+    """The result of a feedback transaction."""
+
+    statuses: list[str]  # per item, in order: "recorded" | "duplicate"
+    # per policy id: the newly stored outcomes' features and labels, in outcome-id order
+    learnt: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    learn_batches: dict[int, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PolicyStats:
+    decisions: int
+    accepted: int
+    exploratory: int
+    outcomes: int
+    repaid: int
+    defaulted: int
+    pending: int
+    expired: int
+    model_version: int
+
+    @property
+    def reward(self) -> int:
+        return self.repaid - self.defaulted
+
+
+class Store:
+    """The service's database, behind methods that each run one transaction.
+
+    Parameters
+    ----------
+    engine
+        From :func:`service.db.session.create_db_engine`; the schema must exist (migrations).
+    """
+
+    def __init__(self, engine: Engine):
+        self.engine = engine
+        self._write = writer_sessions(engine)
+        self._read = reader_sessions(engine)
+
+    # -- health ----------------------------------------------------------------------------------
+    def ping(self) -> None:
+        with self._read() as session:
+            session.execute(text("SELECT 1"))
+
+    # -- policies --------------------------------------------------------------------------------
+    def create_policy(
+        self,
+        name: str,
+        algorithm: str,
+        params: dict[str, Any],
+        n_features: int,
+        schema: dict[str, Any] | None,
+        max_exploratory: int | None,
+        outcome_deadline_seconds: float | None,
+        deadline_action: str | None,
+    ) -> PolicyRecord:
+        """Insert a policy; a taken name raises :class:`Conflict` naming ``body.name``."""
+        row = PolicyRow(
+            name=name,
+            algorithm=algorithm,
+            params=params,
+            n_features=n_features,
+            applicant_schema=schema,
+            max_exploratory=max_exploratory,
+            outcome_deadline_seconds=outcome_deadline_seconds,
+            deadline_action=deadline_action,
+            created_at=utcnow(),
+        )
+        try:
+            with self._write.begin() as session:
+                taken = session.scalar(select(PolicyRow.id).where(PolicyRow.name == name))
+                if taken is not None:
+                    raise _name_taken(name)
+                session.add(row)
+                session.flush()
+                return PolicyRecord.of(row)
+        except IntegrityError:  # a racing creator on another backend: same answer
+            raise _name_taken(name) from None
+
+    def get_policy(self, name: str) -> PolicyRecord | None:
+        with self._read() as session:
+            row = session.scalar(select(PolicyRow).where(PolicyRow.name == name))
+            return None if row is None else PolicyRecord.of(row)
+
+    def list_policies(self) -> list[PolicyRecord]:
+        with self._read() as session:
+            rows = session.scalars(select(PolicyRow).order_by(PolicyRow.id)).all()
+            return [PolicyRecord.of(row) for row in rows]
+
+    def policy_stats(self, policy_id: int) -> PolicyStats:
+        with self._read() as session:
+            n, accepted, exploratory, pending, expired = session.execute(
+                select(
+                    func.count(),
+                    func.coalesce(func.sum(case((DecisionRow.accept, 1), else_=0)), 0),
+                    func.coalesce(func.sum(case((DecisionRow.exploratory, 1), else_=0)), 0),
+                    func.coalesce(func.sum(case((DecisionRow.state == "pending", 1), else_=0)), 0),
+                    func.coalesce(func.sum(case((DecisionRow.state == "expired", 1), else_=0)), 0),
+                ).where(DecisionRow.policy_id == policy_id)
+            ).one()
+            outcomes, repaid = session.execute(
+                select(
+                    func.count(),
+                    func.coalesce(func.sum(case((OutcomeRow.repaid, 1), else_=0)), 0),
+                ).where(OutcomeRow.policy_id == policy_id)
+            ).one()
+            version = session.scalar(
+                select(CheckpointRow.model_version).where(CheckpointRow.policy_id == policy_id)
+            )
+        return PolicyStats(
+            decisions=n,
+            accepted=int(accepted),
+            exploratory=int(exploratory),
+            outcomes=outcomes,
+            repaid=int(repaid),
+            defaulted=outcomes - int(repaid),
+            pending=int(pending),
+            expired=int(expired),
+            model_version=version or 0,
+        )
+
+    # -- the learned state -----------------------------------------------------------------------
+    def latest_checkpoint(self, policy_id: int) -> Checkpoint | None:
+        with self._read() as session:
+            row = session.get(CheckpointRow, policy_id)
+            return (
+                None
+                if row is None
+                else Checkpoint(row.state, row.model_version, row.last_outcome_id)
+            )
+
+    def labelled_rows(self, policy_id: int, n_features: int) -> LabelledRows:
+        """Every outcome of the policy with its decision's features, in outcome-id order."""
+        with self._read() as session:
+            rows = session.execute(
+                select(
+                    OutcomeRow.id, OutcomeRow.repaid, OutcomeRow.learn_batch, DecisionRow.features
+                )
+                .join(DecisionRow, DecisionRow.id == OutcomeRow.decision_id)
+                .where(OutcomeRow.policy_id == policy_id)
+                .order_by(OutcomeRow.id)
+            ).all()
+        ids = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
+        y = np.fromiter((r[1] for r in rows), dtype=np.float32, count=len(rows))
+        X = features_from_bytes([r[3] for r in rows], n_features)
+        return LabelledRows(ids, X, y, [r[2] for r in rows])
+
+    # -- decide ----------------------------------------------------------------------------------
+    def overdue_decisions(
+        self, policy_id: int, cutoff: datetime, n_features: int
+    ) -> OverdueDecisions:
+        """Pending (accepted, no outcome) decisions made at or before ``cutoff``, oldest first."""
+        with self._read() as session:
+            rows = session.execute(
+                select(DecisionRow.id, DecisionRow.features)
+                .where(
+                    DecisionRow.policy_id == policy_id,
+                    DecisionRow.state == "pending",
+                    DecisionRow.created_at <= cutoff,
+                )
+                .order_by(DecisionRow.created_at, DecisionRow.id)
+            ).all()
+        return OverdueDecisions(
+            [r[0] for r in rows], features_from_bytes([r[1] for r in rows], n_features)
+        )
+
+    def record_decisions(
+        self,
+        policy_id: int,
+        decisions: Sequence[NewDecision],
+        checkpoint_state: bytes,
+        model_version: int,
+        deadline: DeadlineResolution | None = None,
+        frozen_schema: dict[str, Any] | None = None,
+        now: datetime | None = None,
+    ) -> None:
+        """Store a decided batch in ONE transaction, committed on return.
+
+        In it: the overdue decisions resolved first (their outcome ids come before the
+        checkpoint's), the decisions, the policy's new checkpoint (replacing the old one, with the
+        last outcome id it includes), and the applicant statistics if they were just frozen.
+        """
+        now = now or utcnow()
+        with self._write.begin() as session:
+            if deadline is not None and deadline.ids:
+                self._resolve_overdue(session, policy_id, deadline, now)
+            session.execute(
+                insert(DecisionRow),
+                [
+                    {
+                        "public_id": d.public_id,
+                        "policy_id": policy_id,
+                        "accept": d.accept,
+                        "p_base": d.p_base,
+                        "p_decide": d.p_decide,
+                        "exploratory": d.exploratory,
+                        "pseudo_labelled": d.pseudo_labelled,
+                        "model_version": d.model_version,
+                        "applicant": d.applicant,
+                        "features": d.features,
+                        "state": "pending" if d.accept else "rejected",
+                        "created_at": now,
+                    }
+                    for d in decisions
+                ],
+            )
+            # Every outcome of this policy committed so far has been learnt: the engine holds the
+            # policy's lock across feedback's commit and learn, and across this call.
+            last_outcome_id = session.scalar(
+                select(func.coalesce(func.max(OutcomeRow.id), 0)).where(
+                    OutcomeRow.policy_id == policy_id
+                )
+            )
+            checkpoint = session.get(CheckpointRow, policy_id)
+            if checkpoint is None:
+                checkpoint = CheckpointRow(policy_id=policy_id)
+                session.add(checkpoint)
+            checkpoint.state = checkpoint_state
+            checkpoint.model_version = model_version
+            checkpoint.last_outcome_id = int(last_outcome_id or 0)
+            checkpoint.created_at = now
+            if frozen_schema is not None:
+                session.execute(
+                    update(PolicyRow)
+                    .where(PolicyRow.id == policy_id)
+                    .values(applicant_schema=frozen_schema)
+                )
+
+    @staticmethod
+    def _resolve_overdue(
+        session: Session, policy_id: int, deadline: DeadlineResolution, now: datetime
+    ) -> None:
+        state = "resolved" if deadline.action == "default" else "expired"
+        changed = 0
+        for chunk in _chunks(deadline.ids):
+            values: dict[str, Any] = {"state": state}
+            if deadline.action == "drop":
+                values["expired_at"] = now
+            result = session.execute(
+                update(DecisionRow)
+                .where(DecisionRow.id.in_(chunk), DecisionRow.state == "pending")
+                .values(**values)
+            )
+            changed += result.rowcount
+        if changed != len(deadline.ids):  # the engine's lock makes this impossible
+            raise RuntimeError("overdue decisions changed under the policy lock")
+        if deadline.action == "default":
+            session.execute(
+                insert(OutcomeRow),
+                [
+                    {
+                        "decision_id": decision_id,
+                        "policy_id": policy_id,
+                        "repaid": False,
+                        "source": "deadline",
+                        "learn_batch": deadline.learn_batch,
+                        "received_at": now,
+                    }
+                    for decision_id in deadline.ids
+                ],
+            )
+
+    # -- feedback --------------------------------------------------------------------------------
+    def decision_policies(self, public_ids: Sequence[str]) -> dict[str, int]:
+        """The policy id of each known decision among ``public_ids`` (unknown ones left out)."""
+        found: dict[str, int] = {}
+        unique = list(dict.fromkeys(public_ids))
+        with self._read() as session:
+            for chunk in _chunks(unique):
+                for public_id, policy_id in session.execute(
+                    select(DecisionRow.public_id, DecisionRow.policy_id).where(
+                        DecisionRow.public_id.in_(chunk)
+                    )
+                ):
+                    found[public_id] = policy_id
+        return found
+
+    def record_outcomes(
+        self,
+        items: Sequence[OutcomeItem],
+        n_features: dict[int, int],
+        only_policy: int | None = None,
+        now: datetime | None = None,
+    ) -> RecordedOutcomes:
+        """Validate every item, then store the new outcomes, all in ONE transaction.
+
+        Refused whole (nothing stored) if any item is unknown (or, with ``only_policy``, belongs
+        to another policy): :class:`NotFound`; or is a rejected decision, a decision dropped at
+        its deadline, or contradicts a stored outcome or an earlier item: :class:`Conflict`.
+        ``n_features`` gives each involved policy's width (to decode the features).
+        """
+        now = now or utcnow()
+        with self._write.begin() as session:
+            known: dict[str, Any] = {}
+            unique = list(dict.fromkeys(item.decision_id for item in items))
+            for chunk in _chunks(unique):
+                for row in session.execute(
+                    select(
+                        DecisionRow.public_id,
+                        DecisionRow.id,
+                        DecisionRow.policy_id,
+                        DecisionRow.state,
+                        DecisionRow.features,
+                        DecisionRow.expired_at,
+                        OutcomeRow.repaid,
+                        OutcomeRow.source,
+                    )
+                    .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
+                    .where(DecisionRow.public_id.in_(chunk))
+                ):
+                    known[row.public_id] = row
+
+            missing: list[Problem] = []
+            conflicts: list[Problem] = []
+            statuses: list[str] = []
+            seen: dict[str, tuple[int, bool]] = {}  # public id -> (item index, repaid)
+            new: list[tuple[Any, bool]] = []
+            for i, item in enumerate(items):
+                loc = ("body", "outcomes", i, "decision_id")
+                row = known.get(item.decision_id)
+                if row is None or (only_policy is not None and row.policy_id != only_policy):
+                    where = "" if row is None else " in this policy"
+                    missing.append(Problem(loc, f"unknown decision_id{where}", "not_found"))
+                    statuses.append("")
+                    continue
+                if row.state == "rejected":
+                    conflicts.append(
+                        Problem(
+                            loc,
+                            "the applicant was rejected: a rejected decision takes no outcome",
+                            "rejected_decision",
+                        )
+                    )
+                    statuses.append("")
+                elif row.state == "expired":
+                    conflicts.append(
+                        Problem(
+                            loc,
+                            "the outcome deadline passed at "
+                            f"{row.expired_at.isoformat()} and the decision "
+                            "was dropped: it takes no outcome",
+                            "expired",
+                        )
+                    )
+                    statuses.append("")
+                elif row.repaid is not None:
+                    if row.repaid == item.repaid:
+                        statuses.append("duplicate")
+                    else:
+                        why = (
+                            "counted as a default at its outcome deadline"
+                            if row.source == "deadline"
+                            else "already recorded"
+                        )
+                        conflicts.append(
+                            Problem(
+                                (*loc[:-1], "repaid"),
+                                f"outcome {why} as repaid={str(row.repaid).lower()}",
+                                "conflicting_outcome",
+                            )
+                        )
+                        statuses.append("")
+                elif item.decision_id in seen:
+                    first, repaid = seen[item.decision_id]
+                    if repaid == item.repaid:
+                        statuses.append("duplicate")
+                    else:
+                        conflicts.append(
+                            Problem(
+                                (*loc[:-1], "repaid"),
+                                f"contradicts item {first} of this request",
+                                "conflicting_outcome",
+                            )
+                        )
+                        statuses.append("")
+                else:
+                    seen[item.decision_id] = (i, item.repaid)
+                    new.append((row, item.repaid))
+                    statuses.append("recorded")
+            if missing:
+                raise NotFound(missing)
+            if conflicts:
+                raise Conflict(conflicts)
+
+            result = RecordedOutcomes(statuses)
+            if not new:
+                return result
+            batches = {row.policy_id: new_id() for row, _ in new}
+            session.execute(
+                insert(OutcomeRow),
+                [
+                    {
+                        "decision_id": row.id,
+                        "policy_id": row.policy_id,
+                        "repaid": repaid,
+                        "source": "client",
+                        "learn_batch": batches[row.policy_id],
+                        "received_at": now,
+                    }
+                    for row, repaid in new
+                ],
+            )
+            ids = [row.id for row, _ in new]
+            for chunk in _chunks(ids):
+                session.execute(
+                    update(DecisionRow).where(DecisionRow.id.in_(chunk)).values(state="resolved")
+                )
+        for policy_id, batch in batches.items():
+            mine = [(row, repaid) for row, repaid in new if row.policy_id == policy_id]
+            X = features_from_bytes([row.features for row, _ in mine], n_features[policy_id])
+            y = np.array([repaid for _, repaid in mine], dtype=np.float32)
+            result.learnt[policy_id] = (X, y)
+            result.learn_batches[policy_id] = batch
+        return result
+
+    def bulk_insert_labelled(self, policy_id: int, X: np.ndarray, y: np.ndarray) -> str:
+        """Store labelled rows as accepted decisions with outcomes (source "bulk"), in one
+        transaction; for benchmarks and imports. Returns their learn-batch tag.
+
+        A running engine does not see them: load before the server touches the policy, or use
+        :meth:`service.engine.DecisionEngine.bulk_load_labelled`, which also learns them.
+        """
+        X = np.ascontiguousarray(X, dtype="<f4")
+        y = np.asarray(y).reshape(-1)
+        if X.ndim != 2 or len(X) != len(y):
+            raise ValueError("X must be (n, d) and y (n,)")
+        batch, now = new_id(), utcnow()
+        with self._write.begin() as session:
+            for start in range(0, len(X), 5000):
+                block = slice(start, start + 5000)
+                decision_ids = session.scalars(
+                    insert(DecisionRow).returning(DecisionRow.id, sort_by_parameter_order=True),
+                    [
+                        {
+                            "public_id": new_id(),
+                            "policy_id": policy_id,
+                            "accept": True,
+                            "p_base": 0.5,
+                            "p_decide": 0.5,
+                            "exploratory": False,
+                            "pseudo_labelled": False,
+                            "model_version": 0,
+                            "applicant": None,
+                            "features": row.tobytes(),
+                            "state": "resolved",
+                            "created_at": now,
+                        }
+                        for row in X[block]
+                    ],
+                ).all()
+                session.execute(
+                    insert(OutcomeRow),
+                    [
+                        {
+                            "decision_id": decision_id,
+                            "policy_id": policy_id,
+                            "repaid": bool(label),
+                            "source": "bulk",
+                            "learn_batch": batch,
+                            "received_at": now,
+                        }
+                        for decision_id, label in zip(decision_ids, y[block].tolist(), strict=True)
+                    ],
+                )
+        return batch
+
+    # -- audit -----------------------------------------------------------------------------------
+    def get_decision(self, public_id: str) -> dict[str, Any] | None:
+        """The audit record of one decision (features decoded), or None."""
+        with self._read() as session:
+            found = session.execute(
+                select(DecisionRow, PolicyRow.name, PolicyRow.n_features, OutcomeRow)
+                .join(PolicyRow, PolicyRow.id == DecisionRow.policy_id)
+                .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
+                .where(DecisionRow.public_id == public_id)
+            ).first()
+        if found is None:
+            return None
+        decision, policy_name, n_features, outcome = found
+        return {
+            "decision_id": decision.public_id,
+            "policy": policy_name,
+            "applicant": decision.applicant,
+            "features": features_from_bytes([decision.features], n_features)[0].tolist(),
+            "accept": decision.accept,
+            "p_base": decision.p_base,
+            "p_decide": decision.p_decide,
+            "exploratory": decision.exploratory,
+            "pseudo_labelled": decision.pseudo_labelled,
+            "model_version": decision.model_version,
+            "state": decision.state,
+            "created_at": decision.created_at,
+            "expired_at": decision.expired_at,
+            "outcome": None
+            if outcome is None
+            else {
+                "repaid": outcome.repaid,
+                "source": outcome.source,
+                "received_at": outcome.received_at,
+            },
+        }
+
+    def counts(self) -> dict[str, int]:
+        """Rows per table (diagnostics and tests)."""
+        with self._read() as session:
+            return {
+                table: session.scalar(select(func.count()).select_from(model)) or 0
+                for table, model in (
+                    ("policies", PolicyRow),
+                    ("decisions", DecisionRow),
+                    ("outcomes", OutcomeRow),
+                    ("checkpoints", CheckpointRow),
+                )
+            }
+
+
+def _name_taken(name: str) -> Conflict:
+    return Conflict(
+        Problem(("body", "name"), f"a policy named {name!r} already exists", "already_exists")
+    )

@@ -1,0 +1,103 @@
+"""The app factory: ``create_app(settings)`` builds the FastAPI app of the decision service.
+
+At start-up (lifespan) it upgrades the schema with Alembic, builds the store and the engine, and
+creates the default policy if one is configured and missing.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import torch
+from fastapi import FastAPI
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+
+from service.api.errors import install_error_handlers
+from service.api.middleware import BodySizeLimit, RequestLog
+from service.api.routes import decisions, feedback, health, policies
+from service.core.config import Settings
+from service.core.errors import Conflict
+from service.db.migrate import upgrade_to_head
+from service.db.session import create_db_engine
+from service.db.store import Store
+from service.engine import DecisionEngine
+from service.metrics import ServiceMetrics
+from service.schemas import PolicyCreate
+
+log = logging.getLogger("service")
+
+DESCRIPTION = """A lending-decision server that learns online who to lend to (PLOT and baselines).
+
+Create a policy, send batches of applicants to **decide**, and send the outcomes of the granted
+loans to **feedback** whenever they are known. Errors: `{"detail": [{"loc", "msg", "type"}]}`.
+See docs/SERVICE.md for the semantics (restarts, deadlines, concurrency)."""
+
+
+def parse_default_policy(settings: Settings) -> PolicyCreate | None:
+    """The default policy's creation body, or None; a bad one fails start-up, naming why."""
+    if settings.default_policy is None:
+        return None
+    try:
+        return PolicyCreate.model_validate_json(settings.default_policy)
+    except ValidationError as error:
+        raise ValueError(f"invalid default policy (PLOT_DEFAULT_POLICY): {error}") from None
+
+
+def _start(app: FastAPI, settings: Settings) -> None:
+    torch.set_num_threads(settings.torch_threads)
+    db = create_db_engine(settings.database_url, settings.sqlite_synchronous)
+    upgrade_to_head(db)
+    store = Store(db)
+    engine = DecisionEngine(
+        store, app.state.metrics, settings.max_batch, settings.max_outcomes_per_request
+    )
+    default = parse_default_policy(settings)
+    if default is not None and store.get_policy(default.name) is None:
+        schema = default.applicant_schema
+        try:
+            engine.create_policy(
+                default.name,
+                default.algorithm,
+                default.params,
+                default.features,
+                schema.model_dump(exclude_none=True) if schema else None,
+                default.max_exploratory,
+                default.outcome_deadline_seconds,
+                default.deadline_action,
+            )
+            log.info("created the default policy %r", default.name)
+        except Conflict:  # another process created it first
+            pass
+    app.state.db = db
+    app.state.store = store
+    app.state.engine = engine
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app; nothing touches the database until the lifespan starts."""
+    settings = settings or Settings()
+    logging.getLogger("service").setLevel(settings.log_level.upper())
+    parse_default_policy(settings)  # fail now, not at the first request
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await run_in_threadpool(_start, app, settings)
+        try:
+            yield
+        finally:
+            app.state.db.dispose()
+
+    app = FastAPI(
+        title="PLOT lending decisions", version="0.1.0", description=DESCRIPTION, lifespan=lifespan
+    )
+    app.state.settings = settings
+    app.state.metrics = ServiceMetrics()
+    install_error_handlers(app)
+    for module in (policies, decisions, feedback, health):
+        app.include_router(module.router)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestLog, metrics=app.state.metrics)  # outermost: logs 413s too
+    return app

@@ -1,0 +1,310 @@
+"""Request and response bodies of the HTTP API (pydantic), with examples for ``/docs``.
+
+Requests are strict: a bool is not a number, ``"8"`` is not an integer, and floats must be finite
+(Python's json parser accepts ``NaN`` and ``Infinity``; they are refused with 422 naming the field).
+Unknown top-level keys are refused too, so a typo cannot silently drop an option.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    AllowInfNan,
+    BaseModel,
+    ConfigDict,
+    Field,
+    Strict,
+    WithJsonSchema,
+    model_validator,
+)
+
+Algorithm = Literal["plot", "greedy", "egreedy", "neuralucb", "neural_linucb"]
+FiniteNumber = Annotated[float, Strict(), AllowInfNan(False)]
+MAX_FEATURES = 4096
+MAX_DEADLINE = 100 * 365 * 86400  # seconds: a century; beyond, datetime arithmetic overflows
+
+_REQUEST = ConfigDict(strict=True, extra="forbid", populate_by_name=True)
+
+
+class SchemaField(BaseModel):
+    """One applicant field: numeric (standardised) or categorical (one-hot, in listed order)."""
+
+    model_config = _REQUEST
+
+    name: str = Field(min_length=1, max_length=128)
+    type: Literal["numeric", "categorical"]
+    categories: list[Annotated[str, Field(min_length=1)]] | None = Field(
+        None, min_length=1, max_length=MAX_FEATURES, description="Categorical fields only."
+    )
+    mean: FiniteNumber | None = Field(None, description="Numeric: scaling mean (optional).")
+    std: Annotated[FiniteNumber, Field(gt=0)] | None = Field(
+        None,
+        description="Numeric: scaling std (optional; with mean). Absent: frozen from the "
+        "first decide request's applicants.",
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SchemaField:
+        if self.type == "categorical":
+            if not self.categories:
+                raise ValueError("a categorical field needs its 'categories'")
+            if len(set(self.categories)) != len(self.categories):
+                raise ValueError("categories must be distinct")
+            if self.mean is not None or self.std is not None:
+                raise ValueError("mean/std apply to numeric fields only")
+        else:
+            if self.categories is not None:
+                raise ValueError("a numeric field has no categories")
+            if (self.mean is None) != (self.std is None):
+                raise ValueError("give both mean and std, or neither")
+        return self
+
+
+class ApplicantSchema(BaseModel):
+    """Named applicant fields; applicants are then JSON objects keyed by these names."""
+
+    model_config = _REQUEST
+
+    fields: list[SchemaField] = Field(min_length=1, max_length=MAX_FEATURES)
+
+    @model_validator(mode="after")
+    def _distinct(self) -> ApplicantSchema:
+        names = [f.name for f in self.fields]
+        if len(set(names)) != len(names):
+            raise ValueError("field names must be distinct")
+        width = sum(1 if f.type == "numeric" else len(f.categories or []) for f in self.fields)
+        if width > MAX_FEATURES:
+            raise ValueError(f"the schema encodes to {width} features, more than {MAX_FEATURES}")
+        return self
+
+
+class PolicyCreate(BaseModel):
+    """POST /v1/policies. Give exactly one of ``features`` (a count) or ``schema``."""
+
+    model_config = ConfigDict(
+        **_REQUEST,
+        json_schema_extra={
+            "examples": [
+                {
+                    "name": "personal-loans",
+                    "algorithm": "plot",
+                    "params": {"epsilon": 0.1},
+                    "features": 8,
+                },
+                {
+                    "name": "bank",
+                    "algorithm": "plot",
+                    "params": {"seed": 3},
+                    "schema": {
+                        "fields": [
+                            {"name": "age", "type": "numeric"},
+                            {
+                                "name": "job",
+                                "type": "categorical",
+                                "categories": ["admin", "services"],
+                            },
+                        ]
+                    },
+                    "max_exploratory": 4,
+                    "outcome_deadline_seconds": 7776000,
+                    "deadline_action": "default",
+                },
+            ]
+        },
+    )
+
+    name: str = Field(
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$", description="URL-safe, 1-64 characters."
+    )
+    algorithm: Algorithm
+    params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Hyper-parameters of the algorithm (its __init__ arguments, e.g. epsilon, "
+        "steps, clone_steps, hidden, lr, seed).",
+    )
+    features: Annotated[int, Field(ge=1, le=MAX_FEATURES)] | None = None
+    applicant_schema: ApplicantSchema | None = Field(None, alias="schema")
+    max_exploratory: Annotated[int, Field(ge=0)] | None = Field(
+        None, description="At most this many exploratory (optimism) accepts per batch."
+    )
+    outcome_deadline_seconds: Annotated[FiniteNumber, Field(gt=0, le=MAX_DEADLINE)] | None = Field(
+        None, description="A pending loan older than this is resolved at the next decide."
+    )
+    deadline_action: Literal["drop", "default"] | None = Field(
+        None,
+        description="'drop' (never learnt) or 'default' (learnt as not repaid); 'drop' if omitted.",
+    )
+
+    @model_validator(mode="after")
+    def _one_input_form(self) -> PolicyCreate:
+        if (self.features is None) == (self.applicant_schema is None):
+            raise ValueError("give exactly one of 'features' or 'schema'")
+        if self.deadline_action is not None and self.outcome_deadline_seconds is None:
+            raise ValueError("'deadline_action' needs 'outcome_deadline_seconds'")
+        return self
+
+
+class PolicyStatsOut(BaseModel):
+    decisions: int
+    accepted: int
+    exploratory: int
+    outcomes: int
+    repaid: int
+    defaulted: int
+    pending: int
+    expired: int
+    model_version: int
+    reward: int = Field(description="repaid - defaulted, among the outcomes received.")
+
+
+class PolicyOut(BaseModel):
+    model_config = ConfigDict(populate_by_name=True, serialize_by_alias=True)
+
+    name: str
+    algorithm: Algorithm
+    params: dict[str, Any]
+    features: int = Field(description="The encoded input width.")
+    applicant_schema: dict[str, Any] | None = Field(None, alias="schema")
+    max_exploratory: int | None
+    outcome_deadline_seconds: float | None
+    deadline_action: str | None
+    created_at: datetime
+    stats: PolicyStatsOut
+
+
+class PolicyList(BaseModel):
+    policies: list[PolicyOut]
+
+
+_APPLICANT_JSON_SCHEMA = {
+    "anyOf": [
+        {
+            "type": "array",
+            "items": {"type": "number"},
+            "description": "A policy made with 'features': exactly that many finite numbers.",
+        },
+        {
+            "type": "object",
+            "additionalProperties": {"type": ["number", "string"]},
+            "description": "A policy made with a 'schema': every field, by name, and no other.",
+        },
+    ]
+}
+
+
+class DecideRequest(BaseModel):
+    """POST /v1/policies/{name}/decide and POST /decide: 1..max_batch applicants.
+
+    Each applicant is checked against the policy's form (vector length, field names, types,
+    categories, finite numbers) by the policy's encoder, which names the field in its errors.
+    """
+
+    model_config = ConfigDict(
+        strict=True,
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"applicants": [[0.1, 2.0, -0.3, 1.0, 0.0, 0.5, 1.2, -1.0]]},
+                {"applicants": [{"age": 41, "job": "admin"}, {"age": 23, "job": "services"}]},
+            ]
+        },
+    )
+
+    applicants: Annotated[
+        list[Any],
+        Field(min_length=1),
+        WithJsonSchema({"type": "array", "minItems": 1, "items": _APPLICANT_JSON_SCHEMA}),
+    ]
+
+
+class DecisionOut(BaseModel):
+    decision_id: str = Field(description="32 hex digits; send it back with the outcome.")
+    accept: bool
+    p_base: float = Field(description="The base model's probability of repayment.")
+    p_decide: float = Field(description="The probability the decision was taken on.")
+    exploratory: bool = Field(description="Accepted although the base model would reject.")
+    pseudo_labelled: bool = Field(description="PLOT: the point got a positive pseudo-label.")
+    model_version: int
+
+
+class DecideResponse(BaseModel):
+    decisions: list[DecisionOut]
+
+
+class OutcomeIn(BaseModel):
+    model_config = _REQUEST
+
+    decision_id: str = Field(min_length=1, max_length=64)
+    repaid: bool
+
+
+class FeedbackRequest(BaseModel):
+    """POST /v1/feedback: outcomes of accepted decisions, refused whole if any item is bad."""
+
+    model_config = ConfigDict(
+        **_REQUEST,
+        json_schema_extra={
+            "examples": [
+                {"outcomes": [{"decision_id": "3f2a0c1e9b7d4c55a1e2f3b4c5d6e7f8", "repaid": True}]}
+            ]
+        },
+    )
+
+    outcomes: list[OutcomeIn] = Field(min_length=1)
+
+
+class FeedbackResult(BaseModel):
+    decision_id: str
+    status: Literal["recorded", "duplicate"]
+
+
+class FeedbackResponse(BaseModel):
+    results: list[FeedbackResult]
+
+
+class OutcomeOut(BaseModel):
+    repaid: bool
+    source: Literal["client", "deadline", "bulk"]
+    received_at: datetime
+
+
+class DecisionRecordOut(BaseModel):
+    """GET /v1/decisions/{decision_id}: the audit record."""
+
+    decision_id: str
+    policy: str
+    applicant: Any = Field(description="The applicant exactly as sent.")
+    features: list[float] = Field(description="As the model saw it (encoded, scaled).")
+    accept: bool
+    p_base: float
+    p_decide: float
+    exploratory: bool
+    pseudo_labelled: bool
+    model_version: int
+    state: Literal["rejected", "pending", "resolved", "expired"]
+    created_at: datetime
+    expired_at: datetime | None
+    outcome: OutcomeOut | None
+
+
+class ErrorItem(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ErrorResponse(BaseModel):
+    """Every error: FastAPI's validation shape, for 401/404/409/413/422/503 alike."""
+
+    detail: list[ErrorItem]
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+
+
+class Readiness(BaseModel):
+    status: Literal["ready"]
+    policies: int

@@ -1,0 +1,30 @@
+"""Shared fixtures: small data for policy tests, and the real data folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.policies import POLICIES
+
+SMALL = {"steps": 10, "hidden": 8}  # fast policies for behaviour tests
+SMALL_BY_ALGORITHM = {name: dict(SMALL) for name in POLICIES} | {
+    "plot": {**SMALL, "clone_steps": 20, "epsilon": 0.5},
+}
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    """``$PLOT_DATA_DIR``, else the shared folder beside the checkout."""
+    return Path(os.environ.get("PLOT_DATA_DIR", Path(__file__).parents[2] / "shared" / "datasets"))
+
+
+@pytest.fixture
+def two_blobs() -> tuple[np.ndarray, np.ndarray]:
+    """400 points in 3-D: y = 1 where the first coordinate is positive."""
+    rng = np.random.default_rng(7)
+    X = rng.standard_normal((400, 3)).astype(np.float32)
+    return X, (X[:, 0] > 0).astype(np.int64)

@@ -1,0 +1,169 @@
+"""Behaviour every policy promises, and PLOT's definition (paper, Algorithm 1)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from service.policies import PLOT, POLICIES, Decisions, limit_exploration, make_policy
+from service.policies.egreedy import EpsilonGreedy
+from tests.conftest import SMALL, SMALL_BY_ALGORITHM
+
+
+def play(policy, X, y, batches: int, batch: int = 16, seed: int = 0) -> list[Decisions]:
+    """Decide i.i.d. batches and teach the policy the labels of the accepted rows."""
+    rng = np.random.default_rng(seed)
+    history = []
+    for _ in range(batches):
+        rows = rng.integers(0, len(X), size=batch)
+        decisions = policy.decide(X[rows])
+        accepted = rows[decisions.accept]
+        policy.learn(X[accepted], y[accepted])
+        history.append(decisions)
+    return history
+
+
+@pytest.mark.parametrize("algorithm", sorted(POLICIES))
+def test_first_batch_is_accepted_whole(algorithm, two_blobs):
+    X, _ = two_blobs
+    policy = make_policy(algorithm, 3, **SMALL_BY_ALGORITHM[algorithm])
+    decisions = policy.decide(X[:20])
+    assert decisions.accept.all() and len(decisions) == 20
+    assert policy.model_version == 0  # nothing to train on yet
+
+
+@pytest.mark.parametrize("algorithm", sorted(POLICIES))
+def test_same_seed_same_decisions(algorithm, two_blobs):
+    X, y = two_blobs
+    runs = [play(make_policy(algorithm, 3, seed=s, **SMALL_BY_ALGORITHM[algorithm]), X, y, 8)
+            for s in (4, 4, 5)]  # fmt: skip
+    same = [np.array_equal(a.p_decide, b.p_decide) for a, b in zip(runs[0], runs[1], strict=True)]
+    other = [np.array_equal(a.p_decide, b.p_decide) for a, b in zip(runs[0], runs[2], strict=True)]
+    assert all(same)
+    assert not all(other[1:])  # another seed: other weights, other decisions
+
+
+@pytest.mark.parametrize("algorithm", sorted(POLICIES))
+def test_learning_moves_the_model(algorithm, two_blobs):
+    X, y = two_blobs
+    policy = make_policy(algorithm, 3, **SMALL_BY_ALGORITHM[algorithm])
+    play(policy, X, y, 6)
+    assert policy.model_version == 5  # trained once per batch after the first
+    before = policy.predict_proba(X[:50])
+    policy.learn(X[:50], y[:50])
+    policy.decide(X[:4])
+    assert not np.allclose(before, policy.predict_proba(X[:50]))
+
+
+def test_pseudo_set_is_coin_and_base_rejects(two_blobs):
+    X, y = two_blobs
+    policy = PLOT(3, epsilon=0.3, seed=2, **SMALL, clone_steps=20)
+    play(policy, X, y, 3)
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        batch = X[rng.integers(0, len(X), 32)]
+        # replay the policy's own steps on a copy: base training, then the coin
+        twin = copy.deepcopy(policy)
+        twin._trainer.fit(twin._model, twin._buffer.X, twin._buffer.y, twin._buffer.n,
+                          twin.steps, twin._rng)  # fmt: skip
+        base_rejects = twin._model.logits(torch.from_numpy(batch)).numpy() < 0
+        coin = twin._rng.random(32) < 0.3
+        decisions = policy.decide(batch)
+        np.testing.assert_array_equal(decisions.pseudo_labelled, coin & base_rejects)
+        np.testing.assert_array_equal(decisions.p_base < 0.5, base_rejects)
+        accepted = np.flatnonzero(decisions.accept)
+        policy.learn(batch[accepted], (batch[accepted, 0] > 0).astype(int))
+
+
+@pytest.mark.parametrize("epsilon", [0.0, 1.0])
+def test_pseudo_set_at_the_extremes(epsilon, two_blobs):
+    X, y = two_blobs
+    policy = PLOT(3, epsilon=epsilon, seed=1, **SMALL, clone_steps=20)
+    for decisions in play(policy, X, y, 6)[1:]:
+        expected = (decisions.p_base < 0.5) if epsilon == 1 else np.zeros(len(decisions), bool)
+        np.testing.assert_array_equal(decisions.pseudo_labelled, expected)
+        if epsilon == 0:  # no pseudo point: the clone is the base model
+            np.testing.assert_array_equal(decisions.p_decide, decisions.p_base)
+
+
+def test_selected_mode_lets_the_clone_decide_only_pseudo_points(two_blobs):
+    X, y = two_blobs
+    policy = PLOT(3, epsilon=0.5, decide_with="selected", seed=3, **SMALL, clone_steps=40)
+    history = play(policy, X, y, 8)[1:]
+    for decisions in history:
+        others = ~decisions.pseudo_labelled
+        np.testing.assert_array_equal(decisions.p_decide[others], decisions.p_base[others])
+        np.testing.assert_array_equal(decisions.accept[others], decisions.p_base[others] >= 0.5)
+    assert any(d.pseudo_labelled.any() for d in history)
+
+
+def test_optimism_raises_pseudo_points(two_blobs):
+    """The clone, trained to call the pseudo points positive, rates them higher than the base."""
+    X, y = two_blobs
+    policy = PLOT(3, epsilon=1.0, seed=0, **SMALL, clone_steps=200)
+    history = play(policy, X, y, 6)[1:]
+    lifted = np.concatenate([d.p_decide[d.pseudo_labelled] - d.p_base[d.pseudo_labelled]
+                             for d in history])  # fmt: skip
+    assert len(lifted) > 10 and np.mean(lifted) > 0.05
+
+
+def test_restored_policy_decides_like_the_original(two_blobs):
+    X, y = two_blobs
+    for algorithm in sorted(POLICIES):
+        params = SMALL_BY_ALGORITHM[algorithm]
+        original = make_policy(algorithm, 3, seed=9, **params)
+        play(original, X[:200], y[:200], 3)
+        restored = make_policy(algorithm, 3, seed=0, **params)
+        restored.load_state_dict(copy.deepcopy(original.state_dict()))
+        # the buffer is data: put it back as a server rebuilding from its database would
+        restored.restore_labelled(original._buffer.labelled_X, original._buffer.labelled_y)
+        late_X, late_y = X[200:210], y[200:210]
+        for policy in (original, restored):
+            policy.learn(late_X, late_y)  # an outcome that arrived after the checkpoint
+        a, b = original.decide(X[300:332]), restored.decide(X[300:332])
+        np.testing.assert_array_equal(a.p_decide, b.p_decide, err_msg=algorithm)
+        np.testing.assert_array_equal(a.accept, b.accept, err_msg=algorithm)
+
+
+def test_epsilon_schedule():
+    linear = EpsilonGreedy(2, epsilon_start=0.2, epsilon_end=0.001, horizon=2000)
+    assert linear.epsilon(0) == pytest.approx(0.2)
+    assert linear.epsilon(1000) == pytest.approx(0.1005)
+    assert linear.epsilon(2000) == pytest.approx(0.001) == linear.epsilon(5000)
+    exponential = EpsilonGreedy(2, epsilon_start=0.2, epsilon_end=0.002, horizon=100,
+                                schedule="exponential")  # fmt: skip
+    assert exponential.epsilon(50) == pytest.approx(0.02)
+
+
+def test_egreedy_explores_only_its_rejects(two_blobs):
+    X, y = two_blobs
+    policy = EpsilonGreedy(3, epsilon_start=0.5, epsilon_end=0.5, **SMALL)
+    history = play(policy, X, y, 12)[1:]
+    explored = np.concatenate([d.exploratory for d in history])
+    base_rejects = np.concatenate([d.p_base < 0.5 for d in history])
+    assert (explored <= base_rejects).all()
+    assert 0.3 < explored.sum() / base_rejects.sum() < 0.7
+
+
+def test_limit_exploration_keeps_the_most_promising():
+    decisions = Decisions(
+        accept=np.array([True, True, True, True, False]),
+        p_base=np.array([0.9, 0.2, 0.3, 0.1, 0.1]),
+        p_decide=np.array([0.9, 0.6, 0.8, 0.7, 0.2]),
+        exploratory=np.array([False, True, True, True, False]),
+        pseudo_labelled=np.zeros(5, bool),
+    )
+    limited = limit_exploration(decisions, 1)
+    assert limited.accept.tolist() == [True, False, True, False, False]
+    assert limited.exploratory.tolist() == [False, False, True, False, False]
+    assert limit_exploration(decisions, None) is decisions
+
+
+def test_unknown_parameters_are_refused():
+    with pytest.raises(ValueError, match="epsilonn"):
+        make_policy("plot", 3, epsilonn=0.1)
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        make_policy("oracle", 3)

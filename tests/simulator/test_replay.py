@@ -1,0 +1,80 @@
+"""The replay over HTTP makes exactly the in-process runner's decisions (issue 4, item 3)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from fastapi.testclient import TestClient
+
+from service.core.config import Settings
+from service.main import create_app
+from service.policies import Decisions, make_policy
+from simulator.baseline import fit_baseline
+from simulator.clients import LocalClient
+from simulator.datasets import load_dataset
+from simulator.protocol import Episode, run_episode
+from simulator.replay import HttpClient
+
+PARAMS = {"plot": {"steps": 20, "clone_steps": 40, "epsilon": 0.3}, "neuralucb": {"steps": 20}}
+
+
+class Recording:
+    """Wraps a client and keeps every batch's decisions."""
+
+    def __init__(self, client: Any):
+        self.client, self.log = client, []
+
+    def decide(self, X: np.ndarray) -> tuple[list[Any], Decisions]:
+        ids, decisions = self.client.decide(X)
+        self.log.append(decisions)
+        return ids, decisions
+
+    def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
+        self.client.feedback(ids, X, y)
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    dataset = load_dataset("synthetic", seed=0)
+    return dataset, fit_baseline(dataset, steps=500)
+
+
+@pytest.fixture
+def single_threaded_torch():
+    """The server trains with one torch thread (its default); the in-process side must too,
+    since the thread count changes how float sums are rounded."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture
+def http(tmp_path, single_threaded_torch):
+    app = create_app(Settings(database_url=f"sqlite:///{tmp_path / 'replay.db'}"))
+    with TestClient(app) as client:
+        yield client
+
+
+@pytest.mark.parametrize("algorithm", ["plot", "neuralucb"])
+@pytest.mark.parametrize("delay", ["0", "geometric:3"])
+def test_http_replay_makes_the_in_process_decisions(algorithm, delay, synthetic, http):
+    dataset, baseline = synthetic
+    episode = Episode(steps=25, batch=16, seed=3, delay=delay)
+    params = {"seed": 3, **PARAMS[algorithm]}
+
+    local = Recording(LocalClient(make_policy(algorithm, dataset.n_features, **params)))
+    remote = Recording(HttpClient.create(http, algorithm, params, dataset.n_features))
+    local_record = run_episode(local, dataset, baseline, episode)
+    remote_record = run_episode(remote, dataset, baseline, episode)
+
+    for ours, theirs in zip(local.log, remote.log, strict=True):
+        np.testing.assert_array_equal(ours.accept, theirs.accept)
+        np.testing.assert_array_equal(ours.pseudo_labelled, theirs.pseudo_labelled)
+        np.testing.assert_allclose(ours.p_decide, theirs.p_decide, rtol=0, atol=1e-12)
+    for key in ("regret_curve", "reward", "pseudo_labelled_pos", "pseudo_labelled_neg"):
+        assert local_record[key] == remote_record[key], key
+    assert sum(d.accept.sum() for d in local.log) > 0
