@@ -41,7 +41,8 @@ class PlainTorchTrainer:
             draws = np.asarray(rows)[rng.integers(0, len(rows), size=(steps, self.batch_size))]
         for idx in torch.from_numpy(draws):
             losses = torch.nn.functional.binary_cross_entropy_with_logits(
-                module(X[idx]).squeeze(1), y[idx], reduction="none")  # fmt: skip
+                module(X[idx]).squeeze(1), y[idx], reduction="none"
+            )
             loss = (losses * weight[idx]).mean() if weight is not None else losses.mean()
             optimizer.zero_grad()
             loss.backward()
@@ -59,11 +60,16 @@ def features() -> tuple[np.ndarray, np.ndarray, str]:
         return adult.X, adult.y, "adult"
     except FileNotFoundError:
         rng = np.random.default_rng(0)
-        return rng.standard_normal((48_842, 108)).astype(np.float32), rng.integers(0, 2, 48_842), \
-            "gaussian"  # fmt: skip
+        return (
+            rng.standard_normal((48_842, 108)).astype(np.float32),
+            rng.integers(0, 2, 48_842),
+            "gaussian",
+        )
 
 
-def time_batches(policy: PLOT, X: np.ndarray, repeats: int, rng: np.random.Generator) -> list[float]:
+def time_batches(
+    policy: PLOT, X: np.ndarray, repeats: int, rng: np.random.Generator
+) -> list[float]:
     times = []
     for _ in range(repeats):
         batch = X[rng.integers(0, len(X), size=32)]
@@ -74,7 +80,9 @@ def time_batches(policy: PLOT, X: np.ndarray, repeats: int, rng: np.random.Gener
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--regret", action="store_true", help="also compare regret of trainers")
@@ -82,8 +90,10 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     X, y, source = features()
     rng = np.random.default_rng(0)
-    print(f"features: {source}, d = {X.shape[1]}; torch threads {args.threads}; "
-          f"{args.repeats} batches per cell; epsilon = 1 so every batch trains the clone\n")
+    print(
+        f"features: {source}, d = {X.shape[1]}; torch threads {args.threads}; "
+        f"{args.repeats} batches per cell; epsilon = 1 so every batch trains the clone\n"
+    )
     print("| trainer | labelled rows | median ms / PLOT batch | p90 ms | clone trained |")
     print("|---|---|---|---|---|")
     for trainer in ("fast", "plain torch"):
@@ -98,8 +108,11 @@ def main() -> None:
             time_batches(policy, X, 2, rng)  # warm-up
             times = time_batches(policy, X, repeats, rng)
             trained = policy._optimistic_model is not policy._model
-            print(f"| {trainer} | {n_labelled:,} | {statistics.median(times):.1f} "
-                  f"| {np.percentile(times, 90):.1f} | {trained} |", flush=True)
+            print(
+                f"| {trainer} | {n_labelled:,} | {statistics.median(times):.1f} "
+                f"| {np.percentile(times, 90):.1f} | {trained} |",
+                flush=True,
+            )
     if args.regret:
         regret_check()
 
@@ -124,8 +137,10 @@ def regret_check(seeds: int = 3, steps: int = 200) -> None:
                 policy._trainer = PlainTorchTrainer()
             record = run_episode(LocalClient(policy), adult, baseline, Episode(steps, 32, seed))
             regrets.append(record["regret"])
-        print(f"| {trainer} | {', '.join(f'{r:.0f}' for r in regrets)} | {np.mean(regrets):.1f} |",
-              flush=True)
+        print(
+            f"| {trainer} | {', '.join(f'{r:.0f}' for r in regrets)} | {np.mean(regrets):.1f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -55,15 +55,22 @@ def parse_args(cls: type[T], argv: list[str] | None = None, prog: str | None = N
         )
         help_text = f"{docs.get(field.name, '')} (default: {default!r})"
         if kind is bool:
-            parser.add_argument(*flags, dest=field.name, default=default, help=help_text,
-                                action=argparse.BooleanOptionalAction)  # fmt: skip
+            parser.add_argument(
+                *flags,
+                dest=field.name,
+                default=default,
+                help=help_text,
+                action=argparse.BooleanOptionalAction,
+            )
         elif kind == list[str]:
-            parser.add_argument(*flags, dest=field.name, action="append", default=None,
-                                help=help_text)  # fmt: skip
+            parser.add_argument(
+                *flags, dest=field.name, action="append", default=None, help=help_text
+            )
         else:
             convert = next(t for t in (int, float, str) if kind in (t, t | None))
-            parser.add_argument(*flags, dest=field.name, type=convert, default=default,
-                                help=help_text)  # fmt: skip
+            parser.add_argument(
+                *flags, dest=field.name, type=convert, default=default, help=help_text
+            )
     namespace = vars(parser.parse_args(argv))
     for field in dataclasses.fields(cls):  # type: ignore[arg-type]
         if namespace[field.name] is None and field.default_factory is not dataclasses.MISSING:

@@ -89,8 +89,9 @@ def load(args: Args, name: str) -> Dataset:
 
 
 @functools.lru_cache(maxsize=4)
-def _load(name: str, label: str | None = None, positive: str | None = None,
-          drop: tuple[str, ...] = ()) -> Dataset:  # fmt: skip
+def _load(
+    name: str, label: str | None = None, positive: str | None = None, drop: tuple[str, ...] = ()
+) -> Dataset:
     if name.startswith("csv:"):
         return load_dataset(name, label=label, positive=positive, drop=drop)
     return load_dataset(name)
@@ -105,10 +106,15 @@ def plan(args: Args) -> list[Run]:
     for name in [n for n in args.datasets.split(",") if n]:
         dataset = load(args, name)
         baseline = fit_baseline(dataset, steps=args.baseline_steps)
-        tqdm.write(f"{name}: n={len(dataset.y)} d={dataset.n_features} "
-                   f"full-data baseline accuracy {baseline.accuracy:.4f}")  # fmt: skip
-        runs += [Run(name, baseline, label, algorithm, params, seed)
-                 for label, algorithm, params in policies for seed in range(args.seeds)]  # fmt: skip
+        tqdm.write(
+            f"{name}: n={len(dataset.y)} d={dataset.n_features} "
+            f"full-data baseline accuracy {baseline.accuracy:.4f}"
+        )
+        runs += [
+            Run(name, baseline, label, algorithm, params, seed)
+            for label, algorithm, params in policies
+            for seed in range(args.seeds)
+        ]
     return runs
 
 
@@ -127,8 +133,13 @@ def run_in_process(job: tuple[Args, Run]) -> dict[str, Any]:
     policy = make_policy(run.algorithm, dataset.n_features, **{"seed": run.seed, **run.params})
     episode = Episode(args.steps, args.batch, run.seed, args.delay, args.order)
     record = run_episode(LocalClient(policy), dataset, run.baseline, episode)
-    return {"policy": run.label, "algorithm": run.algorithm, "params": run.params,
-            "client": "in-process", **record}  # fmt: skip
+    return {
+        "policy": run.label,
+        "algorithm": run.algorithm,
+        "params": run.params,
+        "client": "in-process",
+        **record,
+    }
 
 
 def _init_worker() -> None:

@@ -60,20 +60,32 @@ class HttpClient:
         self.http, self.name = http, name
 
     @classmethod
-    def create(cls, http: httpx.Client, algorithm: str, params: dict[str, Any], n_features: int,
-               max_exploratory: int | None = None, name: str | None = None) -> HttpClient:  # fmt: skip
+    def create(
+        cls,
+        http: httpx.Client,
+        algorithm: str,
+        params: dict[str, Any],
+        n_features: int,
+        max_exploratory: int | None = None,
+        name: str | None = None,
+    ) -> HttpClient:
         """Create a fresh policy on the server and return a client bound to it."""
         name = name or f"replay-{algorithm}-{uuid.uuid4().hex[:8]}"
-        body: dict[str, Any] = {"name": name, "algorithm": algorithm, "params": params,
-                                "features": n_features}  # fmt: skip
+        body: dict[str, Any] = {
+            "name": name,
+            "algorithm": algorithm,
+            "params": params,
+            "features": n_features,
+        }
         if max_exploratory is not None:
             body["max_exploratory"] = max_exploratory
         _check(http.post("/v1/policies", json=body))
         return cls(http, name)
 
     def decide(self, X: np.ndarray) -> tuple[list[Any], Decisions]:
-        response = self.http.post(f"/v1/policies/{self.name}/decide",
-                                  json={"applicants": X.tolist()})  # fmt: skip
+        response = self.http.post(
+            f"/v1/policies/{self.name}/decide", json={"applicants": X.tolist()}
+        )
         decisions = _check(response).json()["decisions"]
         column = lambda key, kind: np.array([d[key] for d in decisions], dtype=kind)  # noqa: E731
         return [d["decision_id"] for d in decisions], Decisions(
@@ -95,8 +107,10 @@ class HttpClient:
 
 def _check(response: httpx.Response) -> httpx.Response:
     if response.is_error:
-        raise RuntimeError(f"{response.request.method} {response.request.url} -> "
-                           f"{response.status_code}: {response.text[:500]}")  # fmt: skip
+        raise RuntimeError(
+            f"{response.request.method} {response.request.url} -> "
+            f"{response.status_code}: {response.text[:500]}"
+        )
     return response
 
 
@@ -111,9 +125,17 @@ def spawned_server(api_key: str | None = None, timeout_s: float = 60) -> Iterato
     """A ``plot-server`` subprocess on a temporary SQLite file; yields its base URL."""
     with tempfile.TemporaryDirectory(prefix="plot-replay-") as folder:
         port = free_port()
-        command = [sys.executable, "-m", "service.cli", "--db",
-                   f"sqlite:///{Path(folder) / 'replay.db'}", "--port", str(port),
-                   "--log-level", "warning"]  # fmt: skip
+        command = [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "--db",
+            f"sqlite:///{Path(folder) / 'replay.db'}",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ]
         if api_key:
             command += ["--api-key", api_key]
         server = subprocess.Popen(command)
@@ -146,15 +168,24 @@ def replay(args: ReplayArgs, url: str) -> Iterator[dict[str, Any]]:
                 seed_everything(run.seed)
                 dataset = load(args, run.dataset)
                 params = {"seed": run.seed, **run.params}
-                client = HttpClient.create(http, run.algorithm, params, dataset.n_features,
-                                           args.max_exploratory)  # fmt: skip
+                client = HttpClient.create(
+                    http, run.algorithm, params, dataset.n_features, args.max_exploratory
+                )
                 episode = Episode(args.steps, args.batch, run.seed, args.delay, args.order)
-                with tqdm(total=args.steps, desc=f"{run.dataset} {run.label} seed {run.seed}",
-                          leave=False) as bar:  # fmt: skip
-                    record = run_episode(client, dataset, run.baseline, episode,
-                                         on_batch=lambda _: bar.update())  # fmt: skip
-                yield {"policy": run.label, "algorithm": run.algorithm, "params": run.params,
-                       "client": "http", "server_policy": client.name, **record}  # fmt: skip
+                with tqdm(
+                    total=args.steps, desc=f"{run.dataset} {run.label} seed {run.seed}", leave=False
+                ) as bar:
+                    record = run_episode(
+                        client, dataset, run.baseline, episode, on_batch=lambda _: bar.update()
+                    )
+                yield {
+                    "policy": run.label,
+                    "algorithm": run.algorithm,
+                    "params": run.params,
+                    "client": "http",
+                    "server_policy": client.name,
+                    **record,
+                }
 
     return records()
 

@@ -37,13 +37,13 @@ def summary_table(records: list[dict[str, Any]]) -> str:
     )
     rows = []
     for (dataset, policy), runs in group_runs(records).items():
-        col = lambda key: [r[key] for r in runs]  # noqa: E731
+        col = {key: [r[key] for r in runs] for key in runs[0]}
         rows.append(
-            f"| {dataset} | {policy} | {len(runs)} | {_mean_std(col('regret'))} "
-            f"| {_mean_std(col('regret_paper_units'))} | {_mean_std(col('reward'))} "
-            f"| {np.mean(col('accept_rate')):.3f} | {_mean_std(col('pseudo_regret'))} "
-            f"| {_mean_std(col('pseudo_accept_rate_pos'))} "
-            f"| {_mean_std(col('pseudo_accept_rate_neg'))} | {np.mean(col('wall_s')):.1f} |"
+            f"| {dataset} | {policy} | {len(runs)} | {_mean_std(col['regret'])} "
+            f"| {_mean_std(col['regret_paper_units'])} | {_mean_std(col['reward'])} "
+            f"| {np.mean(col['accept_rate']):.3f} | {_mean_std(col['pseudo_regret'])} "
+            f"| {_mean_std(col['pseudo_accept_rate_pos'])} "
+            f"| {_mean_std(col['pseudo_accept_rate_neg'])} | {np.mean(col['wall_s']):.1f} |"
         )
     return header + "\n".join(rows) + "\n"
 
@@ -57,9 +57,7 @@ def best_of_grid(records: list[dict[str, Any]]) -> str:
         if key not in best or mean < best[key][0]:
             best[key] = (mean, policy, len(runs))
     lines = ["| data set | algorithm | best variant | mean regret |", "|---|---|---|---|"]
-    lines += [
-        f"| {d} | {a} | {p} | {m:.1f} |" for (d, a), (m, p, _) in sorted(best.items())
-    ]
+    lines += [f"| {d} | {a} | {p} | {m:.1f} |" for (d, a), (m, p, _) in sorted(best.items())]
     return "\n".join(lines) + "\n"
 
 
@@ -69,10 +67,15 @@ def write_report(records: list[dict[str, Any]], out: Path, title: str, command: 
     settings = {(r["steps"], r["batch"], r["delay"], r["order"]) for r in records}
     text = [f"# {title}", "", f"Command: `{command}`", ""]
     text += [f"Settings (T, B, delay, order): {sorted(settings)}", ""]
-    text += ["Full-data baseline accuracy: " + ", ".join(
-        f"{d} {a:.4f}" for d, a in accuracy.items()), ""]  # fmt: skip
-    text += ["Regret is counted decision by decision against the full-data baseline; paper "
-             "units = R(T) / (10 B). Mean ± std over seeds.", ""]  # fmt: skip
+    text += [
+        "Full-data baseline accuracy: " + ", ".join(f"{d} {a:.4f}" for d, a in accuracy.items()),
+        "",
+    ]
+    text += [
+        "Regret is counted decision by decision against the full-data baseline; paper "
+        "units = R(T) / (10 B). Mean ± std over seeds.",
+        "",
+    ]
     text += [summary_table(records), "Best variant per algorithm:", "", best_of_grid(records)]
     (out / "summary.md").write_text("\n".join(text))
     plot_regret(records, out / "regret.png")
@@ -104,8 +107,9 @@ def plot_regret(records: list[dict[str, Any]], path: Path) -> None:
 def plot_pseudo_labels(records: list[dict[str, Any]], path: Path) -> None:
     """For PLOT runs: cumulative acceptance of pseudo-labelled points with y=1 and y=0 (Fig. 1,
     bottom). Nothing is drawn when no run pseudo-labelled anything."""
-    groups = {k: v for k, v in group_runs(records).items()
-              if any(r["pseudo_accept_curve_pos"] for r in v)}  # fmt: skip
+    groups = {
+        k: v for k, v in group_runs(records).items() if any(r["pseudo_accept_curve_pos"] for r in v)
+    }
     if not groups:
         return
     fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.5), squeeze=False)
@@ -117,8 +121,12 @@ def plot_pseudo_labels(records: list[dict[str, Any]], path: Path) -> None:
             mean, std = curves.mean(0), curves.std(0)
             ax.plot(t, mean, label=f"pseudo-labelled, {name}")
             ax.fill_between(t, mean - std, mean + std, alpha=0.2)
-        ax.set(title=f"{dataset}: {policy}", xlabel="batch", ylabel="P(accept), cumulative",
-               ylim=(0, 1.02))  # fmt: skip
+        ax.set(
+            title=f"{dataset}: {policy}",
+            xlabel="batch",
+            ylabel="P(accept), cumulative",
+            ylim=(0, 1.02),
+        )
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -40,9 +40,14 @@ def late_positives_schedule(
 
 
 def run_trap(
-    algorithm: str, seed: int, batches: int = 60, batch: int = 32, arrives_at: int = 3,
-    snapshots: tuple[int, ...] = (), **params: float,
-) -> tuple[dict, Policy, list[tuple[int, np.ndarray]], float]:  # fmt: skip
+    algorithm: str,
+    seed: int,
+    batches: int = 60,
+    batch: int = 32,
+    arrives_at: int = 3,
+    snapshots: tuple[int, ...] = (),
+    **params: float,
+) -> tuple[dict, Policy, list[tuple[int, np.ndarray]], float]:
     """Run ``algorithm`` through the late-cluster scenario.
 
     Returns the episode record, the policy, the deciding model's logits on a grid at each
@@ -92,20 +97,28 @@ def draw_xor_boundaries(path: Path, seed: int = 0, snapshots: tuple[int, ...] = 
     dataset, grid = load_xor(seed=seed), _grid()
     fig, axes = plt.subplots(2, len(snapshots), figsize=(3.2 * len(snapshots), 6.4))
     for row, (algorithm, params) in enumerate((("greedy", {}), ("plot", {"epsilon": 0.1}))):
-        _, _, frames, late_rate = run_trap(algorithm, seed, batches=max(snapshots),
-                                           snapshots=snapshots, **params)  # fmt: skip
+        _, _, frames, late_rate = run_trap(
+            algorithm, seed, batches=max(snapshots), snapshots=snapshots, **params
+        )
         for ax, (t, logits) in zip(axes[row], frames, strict=True):
             side = int(np.sqrt(len(grid)))
-            ax.contourf(grid[:, 0].reshape(side, side), grid[:, 1].reshape(side, side),
-                        (logits >= 0).reshape(side, side), levels=[-0.5, 0.5, 1.5],
-                        colors=["#f3d0d0", "#cfe3cf"])  # fmt: skip
+            ax.contourf(
+                grid[:, 0].reshape(side, side),
+                grid[:, 1].reshape(side, side),
+                (logits >= 0).reshape(side, side),
+                levels=[-0.5, 0.5, 1.5],
+                colors=["#f3d0d0", "#cfe3cf"],
+            )
             ax.scatter(*dataset.X[::8].T, c=np.where(dataset.y[::8] == 1, "k", "r"), s=3)
             ax.set_title(f"{algorithm}, batch {t}", fontsize=9)
             ax.set_xticks([]), ax.set_yticks([])
         axes[row][0].set_ylabel(f"accept rate of repayers {late_rate:.2f}", fontsize=8)
     centres = ", ".join(map(str, XOR_CENTRES))
-    fig.suptitle(f"XOR, clusters {centres}; black = repays. repayers arrive from batch 4. "
-                 "Green: the deciding model lends.", fontsize=9)  # fmt: skip
+    fig.suptitle(
+        f"XOR, clusters {centres}; black = repays. repayers arrive from batch 4. "
+        "Green: the deciding model lends.",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -42,5 +42,11 @@ def make_policy(algorithm: str, n_features: int, **params: Any) -> Policy:
     return POLICIES[algorithm](n_features, **params)
 
 
-__all__ = ["POLICIES", "Decisions", "Policy", "hyper_parameter_names", "limit_exploration",
-           "make_policy"]  # fmt: skip
+__all__ = [
+    "POLICIES",
+    "Decisions",
+    "Policy",
+    "hyper_parameter_names",
+    "limit_exploration",
+    "make_policy",
+]

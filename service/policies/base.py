@@ -83,8 +83,9 @@ def limit_exploration(decisions: Decisions, max_exploratory: int | None) -> Deci
     accept, exploratory = decisions.accept.copy(), decisions.exploratory.copy()
     accept[dropped] = False
     exploratory[dropped] = False
-    return Decisions(accept, decisions.p_base, decisions.p_decide, exploratory,
-                     decisions.pseudo_labelled)  # fmt: skip
+    return Decisions(
+        accept, decisions.p_base, decisions.p_decide, exploratory, decisions.pseudo_labelled
+    )
 
 
 class Policy(ABC):
@@ -142,8 +143,9 @@ class Policy(ABC):
         if self._buffer.n == 0:
             decisions = Decisions.accept_all(len(X))
         else:
-            self._trainer.fit(self._model, self._buffer.X, self._buffer.y, self._buffer.n,
-                              self.steps, self._rng)  # fmt: skip
+            self._trainer.fit(
+                self._model, self._buffer.X, self._buffer.y, self._buffer.n, self.steps, self._rng
+            )
             self._version += 1
             decisions = self._decide(X)
         self._n_batches += 1

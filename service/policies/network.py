@@ -105,7 +105,11 @@ class MLP:
         """
         pre = torch.addmm(self.b1, X, self.W1)
         a_sq = ((pre > 0) * self.w2).square()
-        return torch.cat([
-            (X.square().T @ a_sq).flatten(), a_sq.sum(0),
-            pre.clamp_min(0).square().sum(0), torch.tensor([float(len(X))]),
-        ])  # fmt: skip
+        return torch.cat(
+            [
+                (X.square().T @ a_sq).flatten(),
+                a_sq.sum(0),
+                pre.clamp_min(0).square().sum(0),
+                torch.tensor([float(len(X))]),
+            ]
+        )

@@ -117,15 +117,23 @@ class PLOT(Policy):
         labelled_rows, near, near_positive = self._focus(pseudo_X)
         weights = self._pseudo_weights(near, near_positive)
         pseudo_rows = self._buffer.stage(pseudo_X, 1.0, weights)
-        rows = pseudo_rows[-1] + 1 if labelled_rows is None else np.concatenate(
-            [labelled_rows, pseudo_rows]
+        rows = (
+            pseudo_rows[-1] + 1
+            if labelled_rows is None
+            else np.concatenate([labelled_rows, pseudo_rows])
         )
         clone = self._model.clone()
         weighted = self.weight_schedule == "theorem" or self.weight != 1.0
         steps = 8 * self.steps if self.clone_steps is None else self.clone_steps
-        self._trainer.fit(clone, self._buffer.X, self._buffer.y, int(rows) if labelled_rows is None
-                          else rows, steps, self._rng,
-                          weight=self._buffer.weight if weighted else None)  # fmt: skip
+        self._trainer.fit(
+            clone,
+            self._buffer.X,
+            self._buffer.y,
+            int(rows) if labelled_rows is None else rows,
+            steps,
+            self._rng,
+            weight=self._buffer.weight if weighted else None,
+        )
         self._optimistic_model = clone
 
         clone_logits = clone.logits(X)
@@ -133,13 +141,19 @@ class PLOT(Policy):
             clone_logits = torch.where(pseudo, clone_logits, base_logits)
         return Decisions.from_logits(base_logits, clone_logits, pseudo)
 
-    def _focus(self, pseudo_X: torch.Tensor) -> tuple[np.ndarray | None, torch.Tensor, torch.Tensor]:
+    def _focus(
+        self, pseudo_X: torch.Tensor
+    ) -> tuple[np.ndarray | None, torch.Tensor, torch.Tensor]:
         """Rows of ``D_t(R)`` (None: all of them) and, per pseudo point, the labelled points and
         labelled positives within ``R`` (``A_t`` and ``D_t`` of the theorem)."""
         n = self._buffer.n
         if math.isinf(self.radius):
             k = len(pseudo_X)
-            return None, torch.full((k,), float(n)), torch.full((k,), float(self._buffer.n_positive))
+            return (
+                None,
+                torch.full((k,), float(n)),
+                torch.full((k,), float(self._buffer.n_positive)),
+            )
         within = torch.cdist(self._buffer.labelled_X, pseudo_X) <= self.radius  # (n, k)
         rows = torch.nonzero(within.any(1)).flatten().numpy()
         near = within.sum(0).float()

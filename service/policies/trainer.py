@@ -136,10 +136,20 @@ class Trainer:
             step_count += 1
             if _fused_adam is not None:
                 _fused_adam(
-                    [theta], [grad], [exp_avg], [exp_avg_sq], [], [step_count],
-                    lr=self.lr, beta1=beta1, beta2=beta2, weight_decay=0.0, eps=self.eps,
-                    amsgrad=False, maximize=False,
-                )  # fmt: skip
+                    [theta],
+                    [grad],
+                    [exp_avg],
+                    [exp_avg_sq],
+                    [],
+                    [step_count],
+                    lr=self.lr,
+                    beta1=beta1,
+                    beta2=beta2,
+                    weight_decay=0.0,
+                    eps=self.eps,
+                    amsgrad=False,
+                    maximize=False,
+                )
             else:
                 t = step + 1
                 exp_avg.lerp_(grad, 1 - beta1)

@@ -64,11 +64,14 @@ def test_gradient_features_match_autograd() -> None:
         twin(x[None]).sum().backward()
         per_row.append(flat_grad(twin))
     G = torch.stack(per_row)
-    torch.testing.assert_close(net.squared_gradient_sum(X), G.square().sum(0), rtol=1e-5,
-                               atol=1e-6)  # fmt: skip
+    torch.testing.assert_close(net.squared_gradient_sum(X), G.square().sum(0), rtol=1e-5, atol=1e-6)
     inverse_z = torch.from_numpy(rng.uniform(0.1, 2, net.theta.numel()).astype(np.float32))
-    torch.testing.assert_close(net.logit_gradients_squared(X, inverse_z),
-                               (G.square() * inverse_z).sum(1), rtol=1e-5, atol=1e-6)  # fmt: skip
+    torch.testing.assert_close(
+        net.logit_gradients_squared(X, inverse_z),
+        (G.square() * inverse_z).sum(1),
+        rtol=1e-5,
+        atol=1e-6,
+    )
 
 
 def flat_grad(twin: torch.nn.Sequential) -> torch.Tensor:

@@ -38,8 +38,10 @@ def test_first_batch_is_accepted_whole(algorithm, two_blobs):
 @pytest.mark.parametrize("algorithm", sorted(POLICIES))
 def test_same_seed_same_decisions(algorithm, two_blobs):
     X, y = two_blobs
-    runs = [play(make_policy(algorithm, 3, seed=s, **SMALL_BY_ALGORITHM[algorithm]), X, y, 8)
-            for s in (4, 4, 5)]  # fmt: skip
+    runs = [
+        play(make_policy(algorithm, 3, seed=s, **SMALL_BY_ALGORITHM[algorithm]), X, y, 8)
+        for s in (4, 4, 5)
+    ]
     same = [np.array_equal(a.p_decide, b.p_decide) for a, b in zip(runs[0], runs[1], strict=True)]
     other = [np.array_equal(a.p_decide, b.p_decide) for a, b in zip(runs[0], runs[2], strict=True)]
     assert all(same)
@@ -67,8 +69,9 @@ def test_pseudo_set_is_coin_and_base_rejects(two_blobs):
         batch = X[rng.integers(0, len(X), 32)]
         # replay the policy's own steps on a copy: base training, then the coin
         twin = copy.deepcopy(policy)
-        twin._trainer.fit(twin._model, twin._buffer.X, twin._buffer.y, twin._buffer.n,
-                          twin.steps, twin._rng)  # fmt: skip
+        twin._trainer.fit(
+            twin._model, twin._buffer.X, twin._buffer.y, twin._buffer.n, twin.steps, twin._rng
+        )
         base_rejects = twin._model.logits(torch.from_numpy(batch)).numpy() < 0
         coin = twin._rng.random(32) < 0.3
         decisions = policy.decide(batch)
@@ -105,8 +108,9 @@ def test_optimism_raises_pseudo_points(two_blobs):
     X, y = two_blobs
     policy = PLOT(3, epsilon=1.0, seed=0, **SMALL, clone_steps=200)
     history = play(policy, X, y, 6)[1:]
-    lifted = np.concatenate([d.p_decide[d.pseudo_labelled] - d.p_base[d.pseudo_labelled]
-                             for d in history])  # fmt: skip
+    lifted = np.concatenate(
+        [d.p_decide[d.pseudo_labelled] - d.p_base[d.pseudo_labelled] for d in history]
+    )
     assert len(lifted) > 10 and np.mean(lifted) > 0.05
 
 
@@ -133,8 +137,9 @@ def test_epsilon_schedule():
     assert linear.epsilon(0) == pytest.approx(0.2)
     assert linear.epsilon(1000) == pytest.approx(0.1005)
     assert linear.epsilon(2000) == pytest.approx(0.001) == linear.epsilon(5000)
-    exponential = EpsilonGreedy(2, epsilon_start=0.2, epsilon_end=0.002, horizon=100,
-                                schedule="exponential")  # fmt: skip
+    exponential = EpsilonGreedy(
+        2, epsilon_start=0.2, epsilon_end=0.002, horizon=100, schedule="exponential"
+    )
     assert exponential.epsilon(50) == pytest.approx(0.02)
 
 

@@ -44,8 +44,10 @@ def test_regret_accounting_by_hand():
     # baseline accepts rows 0 and 1 (right on 0, wrong on 1)
     baseline = Baseline(accept=np.array([True, True, False, False]), accuracy=0.75)
     schedule = [np.array([0, 1, 2]), np.array([3, 3, 0])]
-    client = ScriptedClient([[True, False, True], [True, False, False]],
-                            pseudo=[[False, False, True], [True, False, False]])  # fmt: skip
+    client = ScriptedClient(
+        [[True, False, True], [True, False, False]],
+        pseudo=[[False, False, True], [True, False, False]],
+    )
     record = run_episode(client, dataset, baseline, Episode(steps=2, batch=3), schedule=schedule)
     # batch 1: rewards policy (+1, 0, +1), baseline (+1, -1, 0): regret 0 - 2 = -2
     # batch 2: rows 3, 3, 0: policy (-1, 0, 0), baseline (0, 0, +1): regret 1 - (-1) = 2
