@@ -32,6 +32,7 @@ from service.core.errors import InvalidInput, NotFound, Problem, ServiceError, U
 from service.db.models import utcnow
 from service.db.store import (
     DeadlineResolution,
+    DecisionResult,
     NewDecision,
     OutcomeItem,
     PolicyRecord,
@@ -130,17 +131,6 @@ class LivePolicy:
     lock: threading.Lock
     pending: int
     valid: bool = True  # False once evicted: a thread that waited on the lock must reload
-
-
-@dataclass(frozen=True)
-class DecisionResult:
-    decision_id: str
-    accept: bool
-    p_base: float
-    p_decide: float
-    exploratory: bool
-    pseudo_labelled: bool
-    model_version: int
 
 
 def serialise_state(policy: Policy) -> bytes:
@@ -271,18 +261,8 @@ class DecisionEngine:
                 self.store.record_decisions(
                     record.id,
                     [
-                        NewDecision(
-                            r.decision_id,
-                            r.accept,
-                            r.p_base,
-                            r.p_decide,
-                            r.exploratory,
-                            r.pseudo_labelled,
-                            r.model_version,
-                            applicants[i],
-                            features_to_bytes(batch.X[i]),
-                        )
-                        for i, r in enumerate(results)
+                        NewDecision(result, applicants[i], features_to_bytes(batch.X[i]))
+                        for i, result in enumerate(results)
                     ],
                     serialise_state(live.policy),
                     version,

@@ -76,16 +76,23 @@ class PolicyRecord:
 
 
 @dataclass(frozen=True)
-class NewDecision:
-    """A decision to store, as returned to the client."""
+class DecisionResult:
+    """One applicant's decision, as returned to the client."""
 
-    public_id: str
+    decision_id: str
     accept: bool
     p_base: float
     p_decide: float
     exploratory: bool
     pseudo_labelled: bool
     model_version: int
+
+
+@dataclass(frozen=True)
+class NewDecision:
+    """A decision to store: what the client is told, the applicant as sent, and as encoded."""
+
+    result: DecisionResult
     applicant: Any
     features: bytes
 
@@ -322,17 +329,12 @@ class Store:
                 insert(DecisionRow),
                 [
                     {
-                        "public_id": d.public_id,
+                        "public_id": d.result.decision_id,
                         "policy_id": policy_id,
-                        "accept": d.accept,
-                        "p_base": d.p_base,
-                        "p_decide": d.p_decide,
-                        "exploratory": d.exploratory,
-                        "pseudo_labelled": d.pseudo_labelled,
-                        "model_version": d.model_version,
+                        **{k: v for k, v in vars(d.result).items() if k != "decision_id"},
                         "applicant": d.applicant,
                         "features": d.features,
-                        "state": "pending" if d.accept else "rejected",
+                        "state": "pending" if d.result.accept else "rejected",
                         "created_at": now,
                     }
                     for d in decisions

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from service.db.store import PolicyRecord, PolicyStats
-from service.engine import DecisionResult
+from service.db.store import DecisionResult, PolicyRecord, PolicyStats
 from service.schemas import (
     DecideResponse,
     DecisionOut,
