@@ -172,3 +172,41 @@ def test_unknown_parameters_are_refused():
         make_policy("plot", 3, epsilonn=0.1)
     with pytest.raises(ValueError, match="unknown algorithm"):
         make_policy("oracle", 3)
+
+
+def test_focus_radius_keeps_only_labelled_points_near_a_pseudo_point():
+    policy = PLOT(2, radius=1.0, weight_schedule="theorem", tau=0.5, delta=0.1)
+    X = np.array([[0, 0], [0.5, 0], [3, 3], [3.2, 3], [10, 10]], np.float32)
+    policy.learn(X, np.array([1, 0, 1, 1, 0]))
+    rows, near, near_positive = policy._focus(torch.tensor([[0.0, 0.2], [3.0, 2.9]]))
+    assert rows.tolist() == [0, 1, 2, 3]  # (10, 10) is farther than R from both
+    assert near.tolist() == [2, 2] and near_positive.tolist() == [1, 2]
+
+
+def test_theorem_weight_schedule():
+    policy = PLOT(2, weight_schedule="theorem", tau=0.5, delta=0.1)
+    policy._n_decided = 100
+    mu_tau = 1 / (1 + np.exp(-0.5))
+    floor = 4 * np.sqrt(100 * np.log(6 * 100**2 * np.log(100) / 0.1))
+    near, positives = torch.tensor([10.0, 1e6]), torch.tensor([5.0, 0.0])
+    weights = policy._pseudo_weights(near, positives)
+    balance = ((mu_tau / 2 + 0.25) * 1e6 - 0) / (0.75 - mu_tau / 2)
+    assert weights[0].item() == pytest.approx(floor, rel=1e-5)  # the floor wins
+    assert weights[1].item() == pytest.approx(balance, rel=1e-5)  # the balance term wins
+
+
+def test_weighted_pseudo_labels_pull_harder(two_blobs):
+    """A larger W lifts the clone's probability on the pseudo points more."""
+    X, y = two_blobs
+    lifts = []
+    for weight in (1.0, 20.0):
+        policy = PLOT(3, epsilon=1.0, weight=weight, seed=5, **SMALL, clone_steps=50)
+        history = play(policy, X, y, 5)[1:]
+        lifts.append(
+            np.mean(
+                np.concatenate(
+                    [d.p_decide[d.pseudo_labelled] - d.p_base[d.pseudo_labelled] for d in history]
+                )
+            )
+        )
+    assert lifts[1] > lifts[0] + 0.05

@@ -1,0 +1,66 @@
+"""The two commands end to end at a small T: the in-process grid and the HTTP replay."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from simulator import experiment, replay
+from simulator.cli_args import parse_args
+from simulator.specs import parse_policy
+
+REQUIRED = {"dataset", "policy", "seed", "steps", "batch", "regret", "regret_paper_units",
+            "reward", "accept_rate", "wall_s", "regret_curve"}  # fmt: skip
+
+
+def test_experiment_grid_writes_records_table_and_plots(tmp_path):
+    out = tmp_path / "grid"
+    records = experiment.main([
+        "--datasets", "xor,synthetic", "--policies", "plot,greedy,plot:decide_with=selected",
+        "--seeds", "2", "--steps", "12", "--batch", "8", "--param", "steps=10",
+        "--baseline-steps", "300", "--workers", "1", "--out", str(out),
+    ])  # fmt: skip
+    lines = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(lines) == len(records) == 2 * 3 * 2
+    assert all(set(line) >= REQUIRED for line in lines)
+    assert all(len(line["regret_curve"]) == 12 for line in lines)
+    plot_runs = [line for line in lines if line["algorithm"] == "plot"]
+    assert all("pseudo_accept_rate_pos" in line for line in plot_runs)
+    assert all(line["params"].get("steps") == 10 for line in lines)
+    summary = (out / "summary.md").read_text()
+    assert "| synthetic | plot:decide_with=selected | 2 |" in summary
+    for picture in ("regret.png", "pseudo_labels.png", "xor_boundary.png"):
+        assert (out / picture).stat().st_size > 10_000
+
+
+def test_replay_spawns_a_server_and_writes_the_same_files(tmp_path):
+    out = tmp_path / "replay"
+    records = replay.main([
+        "--spawn", "--dataset", "synthetic", "--policy", "plot,greedy", "--seeds", "1",
+        "--steps", "6", "--batch", "8", "--param", "steps=5", "--delay", "fixed:1",
+        "--baseline-steps", "200", "--out", str(out),
+    ])  # fmt: skip
+    lines = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert (
+        [line["policy"] for line in lines] == ["plot", "greedy"] == [r["policy"] for r in records]
+    )
+    assert all(set(line) >= REQUIRED and line["client"] == "http" for line in lines)
+    assert all(line["delay"] == "fixed:1" for line in lines)
+    assert (out / "regret.png").exists() and "Replay over HTTP" in (out / "summary.md").read_text()
+
+
+def test_flags_docs_and_aliases():
+    args = parse_args(replay.ReplayArgs, ["--policy", "plot", "--param", "epsilon=0.2",
+                                          "--param", "radius=inf", "--spawn"])  # fmt: skip
+    assert (args.policies, args.params, args.spawn) == ("plot", ["epsilon=0.2", "radius=inf"], True)
+    algorithm, params = parse_policy("plot:clone_steps=100", {"epsilon": 0.2, "nu": 4})
+    assert (algorithm, params) == ("plot", {"epsilon": 0.2, "clone_steps": 100})
+    with pytest.raises(ValueError, match="unknown policy"):
+        parse_policy("oracle", {})
+
+
+def test_a_parameter_no_policy_takes_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="epsilonn"):
+        experiment.main(["--datasets", "xor", "--policies", "plot", "--param", "epsilonn=1",
+                         "--out", str(tmp_path)])  # fmt: skip
