@@ -20,20 +20,41 @@ def _mean_std(values: list[float | None]) -> str:
     return f"{np.mean(present):.2f} ± {np.std(present):.2f}"
 
 
+def run_label(record: dict[str, Any]) -> str:
+    """The policy label, with the delay and order when they are not the paper's."""
+    label = record["policy"]
+    if record.get("delay", "0") != "0":
+        label += f" @ delay {record['delay']}"
+    if record.get("order", "iid") != "iid":
+        label += f" @ order {record['order']}"
+    return label
+
+
 def group_runs(records: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, Any]]]:
-    """Runs by (data set, policy label), in first-seen order, seeds sorted."""
+    """Runs by (data set, label), in first-seen order, seeds sorted."""
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for record in records:
-        groups[(record["dataset"], record["policy"])].append(record)
+        groups[(record["dataset"], run_label(record))].append(record)
     return {key: sorted(runs, key=lambda r: r["seed"]) for key, runs in groups.items()}
+
+
+def _ratio(runs: list[dict[str, Any]]) -> str:
+    """P(accept | pseudo-labelled, y=1) / P(accept | pseudo-labelled, y=0), pooled over seeds."""
+    pos = sum(r["pseudo_labelled_pos"] * (r["pseudo_accept_rate_pos"] or 0) for r in runs)
+    neg = sum(r["pseudo_labelled_neg"] * (r["pseudo_accept_rate_neg"] or 0) for r in runs)
+    n_pos = sum(r["pseudo_labelled_pos"] for r in runs)
+    n_neg = sum(r["pseudo_labelled_neg"] for r in runs)
+    if not (n_pos and n_neg and neg):
+        return "-"
+    return f"{(pos / n_pos) / (neg / n_neg):.2f}"
 
 
 def summary_table(records: list[dict[str, Any]]) -> str:
     """Markdown table, mean ± std over seeds."""
     header = (
         "| data set | policy | seeds | regret R(T) | paper units | reward | accept rate "
-        "| pseudo-regret | pseudo acc. y=1 | pseudo acc. y=0 | wall s/run |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| pseudo-regret | pseudo acc. y=1 | pseudo acc. y=0 | ratio | wall s/run |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
     for (dataset, policy), runs in group_runs(records).items():
@@ -43,21 +64,23 @@ def summary_table(records: list[dict[str, Any]]) -> str:
             f"| {_mean_std(col['regret_paper_units'])} | {_mean_std(col['reward'])} "
             f"| {np.mean(col['accept_rate']):.3f} | {_mean_std(col['pseudo_regret'])} "
             f"| {_mean_std(col['pseudo_accept_rate_pos'])} "
-            f"| {_mean_std(col['pseudo_accept_rate_neg'])} | {np.mean(col['wall_s']):.1f} |"
+            f"| {_mean_std(col['pseudo_accept_rate_neg'])} | {_ratio(runs)} "
+            f"| {np.mean(col['wall_s']):.1f} |"
         )
     return header + "\n".join(rows) + "\n"
 
 
 def best_of_grid(records: list[dict[str, Any]]) -> str:
     """Per data set and algorithm, the variant (e.g. NeuralUCB's nu) of lowest mean regret."""
-    best: dict[tuple[str, str], tuple[float, str, int]] = {}
-    for (dataset, policy), runs in group_runs(records).items():
-        key = (dataset, runs[0]["algorithm"])
+    best: dict[tuple[str, str, str, str], tuple[float, str]] = {}
+    for (dataset, label), runs in group_runs(records).items():
+        first = runs[0]
+        key = (dataset, first["algorithm"], first.get("delay", "0"), first.get("order", "iid"))
         mean = float(np.mean([r["regret"] for r in runs]))
         if key not in best or mean < best[key][0]:
-            best[key] = (mean, policy, len(runs))
+            best[key] = (mean, label)
     lines = ["| data set | algorithm | best variant | mean regret |", "|---|---|---|---|"]
-    lines += [f"| {d} | {a} | {p} | {m:.1f} |" for (d, a), (m, p, _) in sorted(best.items())]
+    lines += [f"| {k[0]} | {k[1]} | {label} | {mean:.1f} |" for k, (mean, label) in best.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -73,7 +96,9 @@ def write_report(records: list[dict[str, Any]], out: Path, title: str, command: 
     ]
     text += [
         "Regret is counted decision by decision against the full-data baseline; paper "
-        "units = R(T) / (10 B). Mean ± std over seeds.",
+        "units = R(T) / (10 B). Mean ± std over seeds. Pseudo acc.: the share of PLOT's "
+        "pseudo-labelled applicants that were lent to, by true label; ratio: y=1 over y=0, "
+        "pooled over seeds.",
         "",
     ]
     text += [summary_table(records), "Best variant per algorithm:", "", best_of_grid(records)]
