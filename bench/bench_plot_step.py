@@ -3,10 +3,10 @@
     python bench/bench_plot_step.py            # the table
     python bench/bench_plot_step.py --regret   # also: regret with the fast vs a plain trainer
 
-Rows: the project's trainer (hand-written gradients, fused Adam) and, for comparison, a plain
-torch loop (nn.Sequential + autograd + torch.optim.Adam), both at the authors' budget of 100
-base and 800 clone Adam steps of minibatch 32. Features are Adult's (d = 108) when
-PLOT_DATA_DIR holds it, else Gaussian noise of the same width.
+Rows: the project's trainer (hand-written gradients, fused Adam), the same without the fused
+Adam kernel, and a plain torch loop (nn.Sequential + autograd + torch.optim.Adam), all at the
+authors' budget of 100 base and 800 clone Adam steps of minibatch 32. Features are Adult's
+(d = 108) when PLOT_DATA_DIR holds it, else Gaussian noise of the same width.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from service.policies import PLOT
+from service.policies import trainer as trainer_module
 from service.policies.network import MLP
 
 
@@ -96,23 +97,31 @@ def main() -> None:
     )
     print("| trainer | labelled rows | median ms / PLOT batch | p90 ms | clone trained |")
     print("|---|---|---|---|---|")
-    for trainer in ("fast", "plain torch"):
+    fused = trainer_module._fused_adam
+    variants = [
+        ("hand-written gradients + fused Adam (the project's)", fused, False),
+        ("hand-written gradients + in-place Adam ops", None, False),
+        ("plain torch: autograd + torch.optim.Adam", fused, True),
+    ]
+    for name, adam_kernel, plain in variants:
+        trainer_module._fused_adam = adam_kernel
         for n_labelled in (1_000, 10_000, 60_000):
             # epsilon = 1: the clone is trained every batch (the worst case, and the timed one)
             policy = PLOT(X.shape[1], epsilon=1.0, seed=0)
-            if trainer != "fast":
+            if plain:
                 policy._trainer = PlainTorchTrainer()
             rows = rng.integers(0, len(X), size=n_labelled)
             policy.learn(X[rows], y[rows])
-            repeats = args.repeats if trainer == "fast" else max(3, args.repeats // 6)
+            repeats = max(3, args.repeats // 6) if plain else args.repeats
             time_batches(policy, X, 2, rng)  # warm-up
             times = time_batches(policy, X, repeats, rng)
             trained = policy._optimistic_model is not policy._model
             print(
-                f"| {trainer} | {n_labelled:,} | {statistics.median(times):.1f} "
+                f"| {name} | {n_labelled:,} | {statistics.median(times):.1f} "
                 f"| {np.percentile(times, 90):.1f} | {trained} |",
                 flush=True,
             )
+    trainer_module._fused_adam = fused
     if args.regret:
         regret_check()
 

@@ -261,7 +261,13 @@ class DecisionEngine:
                 self.store.record_decisions(
                     record.id,
                     [
-                        NewDecision(result, applicants[i], features_to_bytes(batch.X[i]))
+                        # A vector applicant is its features: storing it twice (once as JSON,
+                        # the slow part of a decide's write) would add nothing to the audit.
+                        NewDecision(
+                            result,
+                            applicants[i] if record.schema is not None else None,
+                            features_to_bytes(batch.X[i]),
+                        )
                         for i, result in enumerate(results)
                     ],
                     serialise_state(live.policy),

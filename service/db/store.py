@@ -613,11 +613,13 @@ class Store:
         if found is None:
             return None
         decision, policy_name, n_features, outcome = found
+        features = features_from_bytes([decision.features], n_features)[0].tolist()
         return {
             "decision_id": decision.public_id,
             "policy": policy_name,
-            "applicant": decision.applicant,
-            "features": features_from_bytes([decision.features], n_features)[0].tolist(),
+            # vector applicants are stored once, as their features (see engine.decide)
+            "applicant": features if decision.applicant is None else decision.applicant,
+            "features": features,
             "accept": decision.accept,
             "p_base": decision.p_base,
             "p_decide": decision.p_decide,

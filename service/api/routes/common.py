@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from fastapi import Response
+
 from service.db.store import DecisionResult, PolicyRecord, PolicyStats
 from service.schemas import (
     DecideResponse,
@@ -38,8 +40,12 @@ def policy_out(record: PolicyRecord, stats: PolicyStats) -> PolicyOut:
     )
 
 
-def decide_response(results: list[DecisionResult]) -> DecideResponse:
-    return DecideResponse(decisions=[DecisionOut(**vars(r)) for r in results])
+def decide_response(results: list[DecisionResult]) -> Response:
+    """The decisions, serialised by pydantic directly: FastAPI's generic path (re-validate, then
+    jsonable_encoder) costs about a millisecond a batch on the decide hot path. The routes keep
+    ``response_model=DecideResponse`` for the OpenAPI schema."""
+    body = DecideResponse(decisions=[DecisionOut(**vars(r)) for r in results])
+    return Response(body.model_dump_json(), media_type="application/json")
 
 
 def errors(*codes: int) -> dict[int | str, dict[str, object]]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 
 from service.api.deps import Authorized, EngineDep, SettingsDep, StoreDep
 from service.api.routes.common import decide_response, errors
@@ -28,7 +28,7 @@ def default_policy_name(settings: Settings) -> str:
 
 
 @router.post("/decide", response_model=DecideResponse, responses=errors(404, 422))
-def default_decide(body: DecideRequest, engine: EngineDep, settings: SettingsDep) -> DecideResponse:
+def default_decide(body: DecideRequest, engine: EngineDep, settings: SettingsDep) -> Response:
     """Decide with the default policy (set in the settings): no set-up call needed."""
     return decide_response(engine.decide(default_policy_name(settings), body.applicants))
 

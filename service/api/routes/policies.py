@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Response, status
 
 from service.api.deps import Authorized, EngineDep
 from service.api.routes.common import decide_response, errors, policy_out
@@ -57,7 +57,7 @@ def get_policy(name: str, engine: EngineDep) -> PolicyOut:
 
 
 @router.post("/{name}/decide", response_model=DecideResponse, responses=errors(404, 422))
-def decide(name: str, body: DecideRequest, engine: EngineDep) -> DecideResponse:
+def decide(name: str, body: DecideRequest, engine: EngineDep) -> Response:
     """Retrain as the policy prescribes, then decide each applicant (in order); every decision
     is stored before the response is sent."""
     return decide_response(engine.decide(name, body.applicants))
