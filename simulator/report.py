@@ -113,6 +113,8 @@ def plot_regret(records: list[dict[str, Any]], path: Path) -> None:
     datasets = list(dict.fromkeys(d for d, _ in groups))
     fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 3.8), squeeze=False)
     for ax, dataset in zip(axes[0], datasets, strict=True):
+        # tab20: the grid has more variants than the default ten colours
+        ax.set_prop_cycle(color=plt.cm.tab20.colors)
         for (d, policy), runs in groups.items():
             if d != dataset:
                 continue
@@ -120,8 +122,8 @@ def plot_regret(records: list[dict[str, Any]], path: Path) -> None:
             curves = np.array([r["regret_curve"][:length] for r in runs])
             mean, std = curves.mean(0), curves.std(0)
             t = np.arange(1, length + 1)
-            ax.plot(t, mean, label=policy)
-            ax.fill_between(t, mean - std, mean + std, alpha=0.2)
+            (line,) = ax.plot(t, mean, label=policy, lw=2 if runs[0]["algorithm"] == "plot" else 1)
+            ax.fill_between(t, mean - std, mean + std, alpha=0.2, color=line.get_color())
         ax.set(title=dataset, xlabel="batch", ylabel="cumulative regret")
         ax.legend(fontsize=7)
     fig.tight_layout()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from simulator.cli_args import parse_args
 from simulator.experiment import command_line
@@ -25,20 +26,48 @@ class SummarizeArgs:
     """output folder"""
     title: str = "Summary"
     """heading of summary.md"""
+    same_as: str = ""
+    """a results.jsonl to compare with: for each run found in both (same data set, policy, seed,
+    T, B, delay, order), print whether the two made identical regret curves"""
 
 
-def main(argv: list[str] | None = None) -> None:
-    args = parse_args(SummarizeArgs, argv, prog="python -m simulator summarize")
-    records = [
+def read_records(paths: str) -> list[dict[str, Any]]:
+    return [
         json.loads(line)
-        for path in args.inputs.split(",")
+        for path in paths.split(",")
         if path
         for line in Path(path).read_text().splitlines()
         if line.strip()
     ]
+
+
+def compare(records: list[dict[str, Any]], others: list[dict[str, Any]]) -> str:
+    """Markdown: per run present in both sets, are the regret curves identical?"""
+    fields = ("dataset", "policy", "seed", "steps", "batch", "delay", "order")
+    by_key = {tuple(r[f] for f in fields): r for r in others}
+    lines = [
+        "| data set | policy | seed | regret | other regret | identical curve |",
+        "|---|---|---|---|---|---|",
+    ]
+    for record in records:
+        other = by_key.get(tuple(record[f] for f in fields))
+        if other is not None:
+            same = record["regret_curve"] == other["regret_curve"]
+            lines.append(
+                f"| {record['dataset']} | {record['policy']} | {record['seed']} "
+                f"| {record['regret']:.0f} | {other['regret']:.0f} | {same} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(SummarizeArgs, argv, prog="python -m simulator summarize")
+    records = read_records(args.inputs)
     if not records:
         raise SystemExit("no records: give --inputs a,b,...")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_report(records, out, args.title, command_line("summarize", argv))
     print((out / "summary.md").read_text())
+    if args.same_as:
+        print(compare(records, read_records(args.same_as)))
