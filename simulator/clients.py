@@ -37,3 +37,19 @@ class LocalClient:
 
     def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
         self.policy.learn(X, y)
+
+
+class RecordingClient:
+    """Wraps a client and keeps every batch's decisions (for figures and tests)."""
+
+    def __init__(self, client: PolicyClient):
+        self.client = client
+        self.decisions: list[Decisions] = []
+
+    def decide(self, X: np.ndarray) -> tuple[list[Any], Decisions]:
+        ids, decisions = self.client.decide(X)
+        self.decisions.append(decisions)
+        return ids, decisions
+
+    def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
+        self.client.feedback(ids, X, y)

@@ -21,7 +21,7 @@ import numpy as np
 
 from service.policies import Policy, make_policy
 from simulator.baseline import Baseline
-from simulator.clients import LocalClient
+from simulator.clients import LocalClient, RecordingClient
 from simulator.datasets import XOR_CENTRES, XOR_POSITIVE, load_xor, xor_cluster_ids
 from simulator.protocol import Episode, run_episode
 
@@ -57,28 +57,23 @@ def run_trap(
     clusters = xor_cluster_ids()
     baseline = Baseline(accept=dataset.y == 1, accuracy=1.0)  # the clusters are separable
     policy = make_policy(algorithm, 2, seed=seed, **params)
-    client = LocalClient(policy)
+    client = RecordingClient(LocalClient(policy))
     schedule = list(late_positives_schedule(clusters, batches, batch, arrives_at, seed))
     grid = _grid()
-    late_accepts: list[bool] = []
     frames: list[tuple[int, np.ndarray]] = []
-    decide = client.decide
 
-    def tracking_decide(X: np.ndarray):
-        ids, decisions = decide(X)
-        t = len(tracked)
-        tracked.append(t)
-        if t >= batches - batches // 3:
-            late_accepts.extend(decisions.accept[dataset.y[schedule[t]] == 1])
+    def snapshot(t: int) -> None:
         if t + 1 in snapshots:
             frames.append((t + 1, _deciding_logits(policy, grid)))
-        return ids, decisions
 
-    tracked: list[int] = []
-    client.decide = tracking_decide  # type: ignore[method-assign]
     episode = Episode(batches, batch, seed)
-    record = run_episode(client, dataset, baseline, episode, schedule=schedule)
-    return record, policy, frames, float(np.mean(late_accepts)) if late_accepts else 0.0
+    record = run_episode(client, dataset, baseline, episode, on_batch=snapshot, schedule=schedule)
+    last_third = range(batches - batches // 3, batches)
+    repayer_accepts = np.concatenate(
+        [client.decisions[t].accept[dataset.y[schedule[t]] == 1] for t in last_third]
+    )
+    rate = float(repayer_accepts.mean()) if len(repayer_accepts) else 0.0
+    return record, policy, frames, rate
 
 
 def _grid(n: int = 120) -> np.ndarray:

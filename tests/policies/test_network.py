@@ -4,11 +4,13 @@ import numpy as np
 import pytest
 import torch
 
+from service.policies import trainer
 from service.policies.network import MLP
 from service.policies.trainer import Trainer
 
 
-def autograd_twin(net: MLP) -> tuple[torch.nn.Sequential, torch.Tensor]:
+def autograd_twin(net: MLP) -> torch.nn.Sequential:
+    """The same network as a torch module, with the same weights."""
     d, h = net.n_features, net.hidden
     twin = torch.nn.Sequential(torch.nn.Linear(d, h), torch.nn.ReLU(), torch.nn.Linear(h, 1))
     with torch.no_grad():
@@ -16,7 +18,7 @@ def autograd_twin(net: MLP) -> tuple[torch.nn.Sequential, torch.Tensor]:
         twin[0].bias.copy_(net.b1)
         twin[2].weight.copy_(net.w2[None])
         twin[2].bias.copy_(net.b2)
-    return twin, torch.cat([p.detach().flatten() for p in twin.parameters()])
+    return twin
 
 
 def flat(twin: torch.nn.Sequential) -> torch.Tensor:
@@ -24,15 +26,19 @@ def flat(twin: torch.nn.Sequential) -> torch.Tensor:
     return torch.cat([W1.T.flatten(), b1, W2.flatten(), b2])
 
 
+@pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("weighted", [False, True])
-def test_training_matches_autograd_and_torch_adam(weighted: bool) -> None:
+def test_training_matches_autograd_and_torch_adam(weighted: bool, fused: bool, monkeypatch) -> None:
+    if not fused:  # the plain in-place Adam, used where torch lacks the fused kernel
+        monkeypatch.setattr(trainer, "_fused_adam", None)
     rng = np.random.default_rng(0)
     n, d, steps = 200, 7, 25
     X = torch.from_numpy(rng.standard_normal((n, d)).astype(np.float32))
     y = torch.from_numpy((rng.random(n) < 0.4).astype(np.float32))
     weight = torch.from_numpy(rng.uniform(0.5, 3, n).astype(np.float32)) if weighted else None
     net = MLP(d, 5, rng)
-    twin, _ = autograd_twin(net)
+    twin = autograd_twin(net)
+    initial = net.theta.clone()
 
     # the same minibatches for both: replay the trainer's draws from a copy of its generator
     draws = np.random.default_rng(1).integers(0, n, size=(steps, 32))
@@ -49,7 +55,7 @@ def test_training_matches_autograd_and_torch_adam(weighted: bool) -> None:
         loss.backward()
         optimizer.step()
 
-    assert not torch.equal(net.theta, autograd_twin(MLP(d, 5, np.random.default_rng(0)))[1])
+    assert not torch.allclose(net.theta, initial, atol=1e-3)  # it trained
     torch.testing.assert_close(net.theta, flat(twin), rtol=1e-4, atol=1e-5)
 
 
@@ -57,7 +63,7 @@ def test_gradient_features_match_autograd() -> None:
     rng = np.random.default_rng(3)
     net = MLP(4, 6, rng)
     X = torch.from_numpy(rng.standard_normal((9, 4)).astype(np.float32))
-    twin, _ = autograd_twin(net)
+    twin = autograd_twin(net)
     per_row = []
     for x in X:
         twin.zero_grad()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import pytest
 import torch
@@ -11,29 +9,14 @@ from fastapi.testclient import TestClient
 
 from service.core.config import Settings
 from service.main import create_app
-from service.policies import Decisions, make_policy
+from service.policies import make_policy
 from simulator.baseline import fit_baseline
-from simulator.clients import LocalClient
+from simulator.clients import LocalClient, RecordingClient
 from simulator.datasets import load_dataset
 from simulator.protocol import Episode, run_episode
 from simulator.replay import HttpClient
 
 PARAMS = {"plot": {"steps": 20, "clone_steps": 40, "epsilon": 0.3}, "neuralucb": {"steps": 20}}
-
-
-class Recording:
-    """Wraps a client and keeps every batch's decisions."""
-
-    def __init__(self, client: Any):
-        self.client, self.log = client, []
-
-    def decide(self, X: np.ndarray) -> tuple[list[Any], Decisions]:
-        ids, decisions = self.client.decide(X)
-        self.log.append(decisions)
-        return ids, decisions
-
-    def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
-        self.client.feedback(ids, X, y)
 
 
 @pytest.fixture(scope="module")
@@ -66,15 +49,15 @@ def test_http_replay_makes_the_in_process_decisions(algorithm, delay, synthetic,
     episode = Episode(steps=25, batch=16, seed=3, delay=delay)
     params = {"seed": 3, **PARAMS[algorithm]}
 
-    local = Recording(LocalClient(make_policy(algorithm, dataset.n_features, **params)))
-    remote = Recording(HttpClient.create(http, algorithm, params, dataset.n_features))
+    local = RecordingClient(LocalClient(make_policy(algorithm, dataset.n_features, **params)))
+    remote = RecordingClient(HttpClient.create(http, algorithm, params, dataset.n_features))
     local_record = run_episode(local, dataset, baseline, episode)
     remote_record = run_episode(remote, dataset, baseline, episode)
 
-    for ours, theirs in zip(local.log, remote.log, strict=True):
+    for ours, theirs in zip(local.decisions, remote.decisions, strict=True):
         np.testing.assert_array_equal(ours.accept, theirs.accept)
         np.testing.assert_array_equal(ours.pseudo_labelled, theirs.pseudo_labelled)
         np.testing.assert_allclose(ours.p_decide, theirs.p_decide, rtol=0, atol=1e-12)
     for key in ("regret_curve", "reward", "pseudo_labelled_pos", "pseudo_labelled_neg"):
         assert local_record[key] == remote_record[key], key
-    assert sum(d.accept.sum() for d in local.log) > 0
+    assert sum(d.accept.sum() for d in local.decisions) > 0
