@@ -25,25 +25,14 @@ def policy_out(record: PolicyRecord, stats: PolicyStats) -> PolicyOut:
         outcome_deadline_seconds=record.outcome_deadline_seconds,
         deadline_action=record.deadline_action,
         created_at=record.created_at,
-        stats=PolicyStatsOut(
-            decisions=stats.decisions,
-            accepted=stats.accepted,
-            exploratory=stats.exploratory,
-            outcomes=stats.outcomes,
-            repaid=stats.repaid,
-            defaulted=stats.defaulted,
-            pending=stats.pending,
-            expired=stats.expired,
-            model_version=stats.model_version,
-            reward=stats.reward,
-        ),
+        stats=PolicyStatsOut(**vars(stats), reward=stats.reward),
     )
 
 
 def decide_response(results: list[DecisionResult]) -> Response:
     """The decisions, serialised by pydantic directly: FastAPI's generic path (re-validate, then
-    jsonable_encoder) costs about a millisecond a batch on the decide hot path. The routes keep
-    ``response_model=DecideResponse`` for the OpenAPI schema."""
+    jsonable_encoder) was a visible part of the decide overhead (docs/BENCHMARKS.md). The routes
+    keep ``response_model=DecideResponse`` for the OpenAPI schema."""
     body = DecideResponse(decisions=[DecisionOut(**vars(r)) for r in results])
     return Response(body.model_dump_json(), media_type="application/json")
 
