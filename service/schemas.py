@@ -275,7 +275,9 @@ class DecisionRecordOut(BaseModel):
 
     decision_id: str
     policy: str
-    applicant: Any = Field(description="The applicant exactly as sent.")
+    applicant: Any = Field(
+        description="The applicant as sent (schema policies); a vector applicant is its features."
+    )
     features: list[float] = Field(description="As the model saw it (encoded, scaled).")
     accept: bool
     p_base: float
