@@ -61,6 +61,8 @@ class Args:
     """csv data sets: the label value that means repaid / positive"""
     drop: str = ""
     """csv data sets: comma-separated columns to leave out"""
+    max_exploratory: int | None = None
+    """exploration budget: at most this many optimism-driven accepts per batch (None: no cap)"""
     baseline_steps: int = 20_000
     """Adam steps of the full-data regret baseline"""
     workers: int = 0
@@ -132,7 +134,8 @@ def run_in_process(job: tuple[Args, Run]) -> dict[str, Any]:
     dataset = load(args, run.dataset)
     policy = make_policy(run.algorithm, dataset.n_features, **{"seed": run.seed, **run.params})
     episode = Episode(args.steps, args.batch, run.seed, args.delay, args.order)
-    record = run_episode(LocalClient(policy), dataset, run.baseline, episode)
+    client = LocalClient(policy, max_exploratory=args.max_exploratory)
+    record = run_episode(client, dataset, run.baseline, episode)
     return {
         "policy": run.label,
         "algorithm": run.algorithm,

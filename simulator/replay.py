@@ -47,8 +47,6 @@ class ReplayArgs(Args):
     """start a local server on a temporary SQLite file for the replay, and stop it after"""
     api_key: str | None = None
     """bearer token, if the server has one configured"""
-    max_exploratory: int | None = None
-    """the policy's exploration budget: at most this many optimism-driven accepts per batch"""
     out: str = "runs/replay"
     """output folder"""
 

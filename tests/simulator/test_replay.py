@@ -61,3 +61,19 @@ def test_http_replay_makes_the_in_process_decisions(algorithm, delay, synthetic,
     for key in ("regret_curve", "reward", "pseudo_labelled_pos", "pseudo_labelled_neg"):
         assert local_record[key] == remote_record[key], key
     assert sum(d.accept.sum() for d in local.decisions) > 0
+
+
+def test_http_replay_matches_with_an_exploration_budget(synthetic, http):
+    dataset, baseline = synthetic
+    episode = Episode(steps=15, batch=16, seed=1)
+    params = {"seed": 1, **PARAMS["plot"], "epsilon": 0.8}
+    local_client = LocalClient(make_policy("plot", dataset.n_features, **params), max_exploratory=1)
+    local = RecordingClient(local_client)
+    remote = RecordingClient(
+        HttpClient.create(http, "plot", params, dataset.n_features, max_exploratory=1)
+    )
+    run_episode(local, dataset, baseline, episode)
+    run_episode(remote, dataset, baseline, episode)
+    for ours, theirs in zip(local.decisions, remote.decisions, strict=True):
+        np.testing.assert_array_equal(ours.accept, theirs.accept)
+        assert theirs.exploratory.sum() <= 1
