@@ -37,7 +37,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_plot_step.py
 	$(PY) bench/bench_service.py
 
-## The paper's grid (docs/RESULTS.md): about 40 minutes on 2 cores.
+## The paper's grid (docs/RESULTS.md): about an hour on 2 cores.
 grid: $(STAMP)
 	$(PY) -m simulator experiment --datasets adult,bank,mnist \
 		--policies greedy,egreedy,neuralucb:nu=0.1,neuralucb:nu=1,neuralucb:nu=4,neuralucb:nu=10,neural_linucb:alpha=0.1,neural_linucb:alpha=1,neural_linucb:alpha=4,neural_linucb:alpha=10,plot,plot:decide_with=selected,plot:clone_steps=100 \

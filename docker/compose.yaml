@@ -41,7 +41,7 @@ services:
       PLOT_DATA_DIR: /datasets
     volumes:
       - "../../shared/datasets:/datasets:ro"
-      - "../runs/docker:/runs"
+      - "plot-runs:/runs"   # a named volume: the image's non-root user owns /runs
     command: >
       plot-sim --url http://server:8000 --dataset synthetic --policy plot,greedy
       --steps 300 --seeds 2 --out /runs
@@ -49,3 +49,4 @@ services:
 volumes:
   plot-data:
   plot-pg:
+  plot-runs:

@@ -51,7 +51,7 @@ log = logging.getLogger("service.engine")
 # would exhaust memory or hang a decide: (low, high), inclusive; None is unbounded.
 _PARAM_BOUNDS: dict[str, tuple[float | None, float | None]] = {
     "hidden": (1, 4096),
-    "batch_size": (1, 65536),
+    "batch_size": (1, 4096),
     "steps": (0, 100_000),
     "clone_steps": (0, 100_000),
     "horizon": (0, None),
@@ -84,7 +84,7 @@ def validate_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
     fields: dict[str, Any] = {}
     for name in allowed:
         kind = hints.get(name, Any)
-        # float parameters: finite numbers only (JSON cannot carry the default radius=inf anyway)
+        # float parameters: finite numbers only (an unbounded PLOT radius is null, its default)
         kind = _finite(kind)
         fields[name] = (kind, None)
     model = create_model(f"{algorithm}_params", __config__=ConfigDict(strict=True), **fields)
@@ -388,6 +388,11 @@ class DecisionEngine:
             live = self._live.get(name)
             if live is not None:
                 return live
+            known = name in self._loading
+        # an unknown name is refused before it gets a loading lock, so it leaves nothing behind
+        if not known and self.store.get_policy(name) is None:
+            raise _no_policy(name)
+        with self._cache_lock:
             loading = self._loading.setdefault(name, threading.Lock())
         with loading:  # one loader per policy; other policies are not held up
             with self._cache_lock:

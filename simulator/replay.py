@@ -12,6 +12,7 @@ computes what the in-process runner computes, into the same files.
 from __future__ import annotations
 
 import contextlib
+import math
 import shlex
 import socket
 import subprocess
@@ -69,6 +70,10 @@ class HttpClient:
     ) -> HttpClient:
         """Create a fresh policy on the server and return a client bound to it."""
         name = name or f"replay-{algorithm}-{uuid.uuid4().hex[:8]}"
+        # JSON has no infinity: the API spells an unbounded parameter (PLOT's radius) null
+        params = {
+            k: None if isinstance(v, float) and math.isinf(v) else v for k, v in params.items()
+        }
         body: dict[str, Any] = {
             "name": name,
             "algorithm": algorithm,

@@ -46,6 +46,7 @@ class LabelledBuffer:
         self._reserve(self.n + k)
         self.X[self.n : self.n + k] = X
         self.y[self.n : self.n + k] = y
+        self.weight[self.n : self.n + k] = 1.0  # the rows may have held staged pseudo points
         self.n += k
         self.n_positive += int(y.sum().item())
 

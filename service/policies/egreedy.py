@@ -30,8 +30,8 @@ class EpsilonGreedy(Policy):
         Batches over which it decays.
     schedule
         ``"linear"`` or ``"exponential"``.
-    **kwargs
-        The base network and training settings of :class:`Policy`.
+    hidden, lr, steps, batch_size, seed
+        The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
     --------
@@ -55,8 +55,8 @@ class EpsilonGreedy(Policy):
     ):
         if schedule not in ("linear", "exponential"):
             raise ValueError(f"schedule must be 'linear' or 'exponential', got {schedule!r}")
-        if not (epsilon_end > 0 and epsilon_start <= 1):
-            raise ValueError("need 0 < epsilon_end and epsilon_start <= 1")
+        if not (0 < epsilon_end <= 1 and 0 < epsilon_start <= 1):
+            raise ValueError("need epsilon_start and epsilon_end in (0, 1]")
         super().__init__(n_features, hidden, lr, steps, batch_size, seed)
         self.epsilon_start = epsilon_start
         self.epsilon_end = epsilon_end

@@ -14,7 +14,8 @@ class NeuralLinUCB(Policy):
 
     ``phi(x) = [relu(W1^T x + b1), 1]`` are the hidden features and
     ``A = lam * I + sum_{labelled x_i} phi(x_i) phi(x_i)^T`` (Xu et al. 2020, "shallow
-    exploration"; the PLOT authors' code uses it with ``alpha = 4``). Each ``phi(x_i)`` enters
+    exploration"). It is the NeuralUCB baseline of the PLOT paper's section 4 as the authors'
+    code implements it, with ``alpha = 4``. Each ``phi(x_i)`` enters
     ``A`` when its label arrives, at the weights of that moment; the bonus is added to the logit.
 
     Parameters
@@ -23,8 +24,8 @@ class NeuralLinUCB(Policy):
         Exploration scale; the paper's grid is {0.1, 1, 4, 10}.
     lam
         Ridge term of ``A``.
-    **kwargs
-        The base network and training settings of :class:`Policy`.
+    hidden, lr, steps, batch_size, seed
+        The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
     --------

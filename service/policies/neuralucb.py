@@ -30,8 +30,8 @@ class NeuralUCB(Policy):
         Exploration scale.
     lam
         Ridge term of ``Z``.
-    **kwargs
-        The base network and training settings of :class:`Policy`.
+    hidden, lr, steps, batch_size, seed
+        The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
     --------

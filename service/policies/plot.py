@@ -38,7 +38,8 @@ class PLOT(Policy):
     weight
         ``W``, the pseudo-label weight with ``weight_schedule="constant"`` (1).
     radius
-        ``R``, the focus radius (``inf`` keeps all labelled data).
+        ``R``, the focus radius; None (or ``inf``) keeps all labelled data, ``R = inf``. None is
+        how JSON, which has no infinity, spells it.
     clone_steps
         Adam steps of the clone per batch; None means 8x ``steps`` (the authors' budget).
     decide_with
@@ -51,8 +52,8 @@ class PLOT(Policy):
         labelled positives within ``R`` of it and ``t`` the number of applicants decided so far.
     tau, delta
         The margin and confidence of the theorem schedule.
-    **kwargs
-        The base network and training settings of :class:`Policy`.
+    hidden, lr, steps, batch_size, seed
+        The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
     --------
@@ -72,7 +73,7 @@ class PLOT(Policy):
         n_features: int,
         epsilon: float = 0.1,
         weight: float = 1.0,
-        radius: float = math.inf,
+        radius: float | None = None,
         clone_steps: int | None = None,
         decide_with: str = "clone",
         weight_schedule: str = "constant",
@@ -92,7 +93,7 @@ class PLOT(Policy):
             )
         if not 0 <= epsilon <= 1:
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
-        if weight <= 0 or radius <= 0:
+        if weight <= 0 or (radius is not None and radius <= 0):
             raise ValueError("weight and radius must be positive")
         super().__init__(n_features, hidden, lr, steps, batch_size, seed)
         self.epsilon = epsilon
@@ -147,7 +148,7 @@ class PLOT(Policy):
         """Rows of ``D_t(R)`` (None: all of them) and, per pseudo point, the labelled points and
         labelled positives within ``R`` (``A_t`` and ``D_t`` of the theorem)."""
         n = self._buffer.n
-        if math.isinf(self.radius):
+        if self.radius is None or math.isinf(self.radius):
             k = len(pseudo_X)
             return (
                 None,

@@ -4,8 +4,8 @@ minibatch steps per call, warm-started from the network's current weights.
 Why hand-written gradients: the network is tiny (d x 40 x 1), so a step of autograd plus
 ``torch.optim.Adam`` spends almost all its time in framework overhead (graph building, per-tensor
 optimizer bookkeeping). Here one step is eleven tensor operations on preallocated buffers, and the
-Adam update of the flat parameter vector is one fused kernel. ``bench/bench_trainer.py`` measures
-the two side by side, and ``tests/policies/test_trainer.py`` checks the gradients against autograd
+Adam update of the flat parameter vector is one fused kernel. ``bench/bench_plot_step.py`` times
+them side by side, and ``tests/policies/test_network.py`` checks the gradients against autograd
 and the update against ``torch.optim.Adam``.
 
 For a minibatch ``(x_i, y_i, w_i)``, ``i = 1..m``, the loss and its gradients are
@@ -18,6 +18,8 @@ For a minibatch ``(x_i, y_i, w_i)``, ``i = 1..m``, the loss and its gradients ar
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import torch
 
@@ -26,6 +28,7 @@ from service.policies.network import MLP
 # torch.optim.Adam(fused=True) calls this kernel; it is there on the pinned torch (2.13), and the
 # plain in-place update below is the same arithmetic for a torch that lacks it.
 _fused_adam = getattr(torch, "_fused_adam_", None)
+_DRAW_CHUNK = 256  # steps of minibatch indices drawn per generator call
 
 
 class Trainer:
@@ -90,11 +93,6 @@ class Trainer:
         if steps <= 0:
             return
         m, (beta1, beta2) = self.batch_size, self.betas
-        if isinstance(rows, int | np.integer):
-            draws = rng.integers(0, int(rows), size=(steps, m))
-        else:
-            draws = np.asarray(rows)[rng.integers(0, len(rows), size=(steps, m))]
-        draws = torch.from_numpy(draws)
 
         d, h = net.n_features, net.hidden
         theta = net.theta
@@ -113,8 +111,7 @@ class Trainer:
             torch.empty(m),
         )
 
-        for step in range(steps):
-            idx = draws[step]
+        for step, idx in enumerate(_minibatch_indices(rows, steps, m, rng)):
             torch.index_select(X, 0, idx, out=xb)
             torch.index_select(y, 0, idx, out=yb)
             # forward: pre = X W1 + b1, H = relu(pre), f = H w2 + b2
@@ -156,3 +153,17 @@ class Trainer:
                 exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
                 torch.sqrt(exp_avg_sq, out=denom).div_((1 - beta2**t) ** 0.5).add_(self.eps)
                 theta.addcdiv_(exp_avg, denom, value=-self.lr / (1 - beta1**t))
+
+
+def _minibatch_indices(
+    rows: np.ndarray | int, steps: int, batch_size: int, rng: np.random.Generator
+) -> Iterator[torch.Tensor]:
+    """Each step's row indices, drawn a chunk of steps at a time: one generator call per chunk
+    (the same stream as one call for all steps) and bounded memory for any step count."""
+    for start in range(0, steps, _DRAW_CHUNK):
+        size = (min(_DRAW_CHUNK, steps - start), batch_size)
+        if isinstance(rows, int | np.integer):
+            draws = rng.integers(0, int(rows), size=size)
+        else:
+            draws = np.asarray(rows)[rng.integers(0, len(rows), size=size)]
+        yield from torch.from_numpy(draws)

@@ -210,3 +210,18 @@ def test_weighted_pseudo_labels_pull_harder(two_blobs):
             )
         )
     assert lifts[1] > lifts[0] + 0.05
+
+
+def test_labelled_rows_keep_weight_one_after_pseudo_points_were_staged():
+    """Pseudo points are staged in the rows past the labelled ones; outcomes that later land in
+    those rows must not inherit the pseudo weight."""
+    policy = PLOT(3, epsilon=1.0, weight=50.0, seed=0, **SMALL, clone_steps=5)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        X = rng.standard_normal((16, 3)).astype(np.float32)
+        decisions = policy.decide(X)
+        policy.learn(X[decisions.accept], np.zeros(decisions.accept.sum()))  # all default
+        staged = decisions.pseudo_labelled.sum()
+    buffer = policy._buffer
+    assert buffer.n > 16 and staged > 0
+    assert torch.equal(buffer.weight[: buffer.n], torch.ones(buffer.n))

@@ -10,17 +10,45 @@ from simulator import experiment, replay
 from simulator.cli_args import parse_args
 from simulator.specs import parse_policy
 
-REQUIRED = {"dataset", "policy", "seed", "steps", "batch", "regret", "regret_paper_units",
-            "reward", "accept_rate", "wall_s", "regret_curve"}  # fmt: skip
+REQUIRED = {
+    "dataset",
+    "policy",
+    "seed",
+    "steps",
+    "batch",
+    "regret",
+    "regret_paper_units",
+    "reward",
+    "accept_rate",
+    "wall_s",
+    "regret_curve",
+}
 
 
 def test_experiment_grid_writes_records_table_and_plots(tmp_path):
     out = tmp_path / "grid"
-    records = experiment.main([
-        "--datasets", "xor,synthetic", "--policies", "plot,greedy,plot:decide_with=selected",
-        "--seeds", "2", "--steps", "12", "--batch", "8", "--param", "steps=10",
-        "--baseline-steps", "300", "--workers", "1", "--out", str(out),
-    ])  # fmt: skip
+    records = experiment.main(
+        [
+            "--datasets",
+            "xor,synthetic",
+            "--policies",
+            "plot,greedy,plot:decide_with=selected",
+            "--seeds",
+            "2",
+            "--steps",
+            "12",
+            "--batch",
+            "8",
+            "--param",
+            "steps=10",
+            "--baseline-steps",
+            "300",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
     lines = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     assert len(lines) == len(records) == 2 * 3 * 2
     assert all(set(line) >= REQUIRED for line in lines)
@@ -36,11 +64,29 @@ def test_experiment_grid_writes_records_table_and_plots(tmp_path):
 
 def test_replay_spawns_a_server_and_writes_the_same_files(tmp_path):
     out = tmp_path / "replay"
-    records = replay.main([
-        "--spawn", "--dataset", "synthetic", "--policy", "plot,greedy", "--seeds", "1",
-        "--steps", "6", "--batch", "8", "--param", "steps=5", "--delay", "fixed:1",
-        "--baseline-steps", "200", "--out", str(out),
-    ])  # fmt: skip
+    records = replay.main(
+        [
+            "--spawn",
+            "--dataset",
+            "synthetic",
+            "--policy",
+            "plot,greedy",
+            "--seeds",
+            "1",
+            "--steps",
+            "6",
+            "--batch",
+            "8",
+            "--param",
+            "steps=5",
+            "--delay",
+            "fixed:1",
+            "--baseline-steps",
+            "200",
+            "--out",
+            str(out),
+        ]
+    )
     lines = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     assert (
         [line["policy"] for line in lines] == ["plot", "greedy"] == [r["policy"] for r in records]
@@ -51,8 +97,10 @@ def test_replay_spawns_a_server_and_writes_the_same_files(tmp_path):
 
 
 def test_flags_docs_and_aliases():
-    args = parse_args(replay.ReplayArgs, ["--policy", "plot", "--param", "epsilon=0.2",
-                                          "--param", "radius=inf", "--spawn"])  # fmt: skip
+    args = parse_args(
+        replay.ReplayArgs,
+        ["--policy", "plot", "--param", "epsilon=0.2", "--param", "radius=inf", "--spawn"],
+    )
     assert (args.policies, args.params, args.spawn) == ("plot", ["epsilon=0.2", "radius=inf"], True)
     algorithm, params = parse_policy("plot:clone_steps=100", {"epsilon": 0.2, "nu": 4})
     assert (algorithm, params) == ("plot", {"epsilon": 0.2, "clone_steps": 100})
@@ -62,5 +110,44 @@ def test_flags_docs_and_aliases():
 
 def test_a_parameter_no_policy_takes_is_refused(tmp_path):
     with pytest.raises(ValueError, match="epsilonn"):
-        experiment.main(["--datasets", "xor", "--policies", "plot", "--param", "epsilonn=1",
-                         "--out", str(tmp_path)])  # fmt: skip
+        experiment.main(
+            [
+                "--datasets",
+                "xor",
+                "--policies",
+                "plot",
+                "--param",
+                "epsilonn=1",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+
+
+def test_replay_takes_an_infinite_radius_like_the_experiment(tmp_path):
+    """--param radius=inf works in process; over HTTP it travels as null (JSON has no inf)."""
+    for command in (experiment.main, replay.main):
+        flags = [
+            "--dataset",
+            "synthetic",
+            "--policy",
+            "plot",
+            "--seeds",
+            "1",
+            "--steps",
+            "3",
+            "--param",
+            "radius=inf",
+            "--param",
+            "steps=5",
+            "--baseline-steps",
+            "100",
+            "--out",
+            str(tmp_path / command.__module__),
+        ]
+        if command is replay.main:
+            flags.append("--spawn")
+        else:
+            flags += ["--workers", "1"]
+        (record,) = command(flags)
+        assert record["steps"] == 3
