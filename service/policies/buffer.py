@@ -13,6 +13,14 @@ class LabelledBuffer:
     the storage directly with no copy. Rows past ``n`` are scratch space: PLOT stages its
     pseudo-labelled points there (``stage``) so the clone trains on a view of "labelled data plus
     pseudo points" without concatenating the whole buffer every batch.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> buffer = LabelledBuffer(n_features=2, capacity=2)
+    >>> buffer.append(np.ones((3, 2)), np.array([1, 0, 1]))  # grows past its capacity
+    >>> len(buffer), buffer.n_positive
+    (3, 2)
     """
 
     def __init__(self, n_features: int, capacity: int = 1024):

@@ -25,6 +25,15 @@ class MLP:
     rng
         Generator for the initial weights (PyTorch's ``nn.Linear`` rule:
         ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``).
+
+    Examples
+    --------
+    >>> import numpy as np, torch
+    >>> net = MLP(n_features=3, hidden=40, rng=np.random.default_rng(0))
+    >>> net.theta.numel()  # 3*40 + 40 + 40 + 1
+    201
+    >>> net.logits(torch.zeros(2, 3)).shape
+    torch.Size([2])
     """
 
     def __init__(self, n_features: int, hidden: int, rng: np.random.Generator | None = None):

@@ -43,6 +43,18 @@ class Trainer:
     betas, eps
         Adam's moment decay rates and denominator guard (PyTorch's defaults).
 
+    Examples
+    --------
+    >>> import numpy as np, torch
+    >>> from service.policies.network import MLP
+    >>> rng = np.random.default_rng(0)
+    >>> X = torch.from_numpy(rng.standard_normal((256, 2)).astype(np.float32))
+    >>> y = (X[:, 0] > 0).float()
+    >>> net = MLP(2, 8, rng)
+    >>> Trainer(lr=0.05).fit(net, X, y, rows=256, steps=300, rng=rng)
+    >>> float(((net.logits(X) >= 0).float() == y).float().mean()) > 0.95
+    True
+
     Notes
     -----
     A fresh optimizer per call follows the authors' code (their Adam moments do not carry over

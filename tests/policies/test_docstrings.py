@@ -5,7 +5,16 @@ import importlib
 
 import pytest
 
-MODULES = ["greedy", "egreedy", "neuralucb", "neural_linucb", "plot"]
+MODULES = [
+    "network",
+    "trainer",
+    "buffer",
+    "greedy",
+    "egreedy",
+    "neuralucb",
+    "neural_linucb",
+    "plot",
+]
 
 
 @pytest.mark.parametrize("name", MODULES)
