@@ -227,14 +227,7 @@ class DecisionEngine:
     # -- decide ----------------------------------------------------------------------------------
     def decide(self, name: str, applicants: list[Any]) -> list[DecisionResult]:
         """Resolve overdue loans, retrain, decide, store; in the applicants' order."""
-        if len(applicants) > self.max_batch:
-            raise InvalidInput(
-                Problem(
-                    ("body", "applicants"),
-                    f"at most {self.max_batch} applicants per request",
-                    "too_long",
-                )
-            )
+        _check_size("applicants", len(applicants), self.max_batch)
         with self._hold(name) as live:
             started = time.perf_counter()
             # Validation first: a bad request must change nothing, not even resolve deadlines.
@@ -317,14 +310,7 @@ class DecisionEngine:
     def feedback(self, items: Sequence[OutcomeItem], policy_name: str | None = None) -> list[str]:
         """Store outcomes (all or none), then learn the new ones; per item "recorded" or
         "duplicate". ``policy_name``: every item must be a decision of that policy."""
-        if len(items) > self.max_outcomes:
-            raise InvalidInput(
-                Problem(
-                    ("body", "outcomes"),
-                    f"at most {self.max_outcomes} outcomes per request",
-                    "too_long",
-                )
-            )
+        _check_size("outcomes", len(items), self.max_outcomes)
         scope = self.record(policy_name).id if policy_name is not None else None
         owners = self.store.decision_policies([item.decision_id for item in items])
         missing = [
@@ -507,6 +493,14 @@ class DecisionEngine:
         finally:
             for live in reversed(held):
                 live.lock.release()
+
+
+def _check_size(field: str, size: int, limit: int) -> None:
+    """422 naming the body field when a request carries more items than the server takes."""
+    if size > limit:
+        raise InvalidInput(
+            Problem(("body", field), f"at most {limit} {field} per request", "too_long")
+        )
 
 
 def _no_policy(name: str) -> NotFound:
