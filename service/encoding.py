@@ -114,9 +114,9 @@ class ApplicantEncoder:
             frozen = copy.deepcopy(self.schema)
             for i, field in enumerate(frozen["fields"]):
                 if field["type"] == "numeric" and field.get("mean") is None:
-                    values = np.array([getattr(row, f"f{i}") for row in rows], dtype=np.float64)
-                    std = float(values.std())
-                    field["mean"] = float(values.mean())
+                    seen = np.array([getattr(row, f"f{i}") for row in rows], dtype=np.float64)
+                    std = float(seen.std())
+                    field["mean"] = float(seen.mean())
                     field["std"] = std if std > 0 and np.isfinite(std) else 1.0
             fields = frozen["fields"]
 

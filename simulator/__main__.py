@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -12,6 +13,7 @@ def main(argv: list[str] | None = None) -> None:
     if not argv or argv[0] not in commands:
         print(f"usage: python -m simulator {{{','.join(commands)}}} [--help | flags]")
         raise SystemExit(2)
+    run: Callable[[list[str] | None], object]
     if argv[0] == "experiment":
         from simulator.experiment import main as run
     elif argv[0] == "replay":

@@ -46,10 +46,10 @@ def parse_args(cls: type[T], argv: list[str] | None = None, prog: str | None = N
     docs = field_docs(cls)
     for field in dataclasses.fields(cls):  # type: ignore[arg-type]
         kind: Any = hints[field.name]
-        flags = ["--" + field.name.replace("_", "-"), ALIASES.get(field.name)]
-        flags = [f for f in flags if f] if field.name != "params" else ["--param"]
+        names = ["--" + field.name.replace("_", "-"), ALIASES.get(field.name)]
+        flags = [f for f in names if f] if field.name != "params" else ["--param"]
         default = (
-            field.default_factory()  # type: ignore[misc]
+            field.default_factory()
             if field.default_factory is not dataclasses.MISSING
             else field.default
         )
@@ -74,5 +74,5 @@ def parse_args(cls: type[T], argv: list[str] | None = None, prog: str | None = N
     namespace = vars(parser.parse_args(argv))
     for field in dataclasses.fields(cls):  # type: ignore[arg-type]
         if namespace[field.name] is None and field.default_factory is not dataclasses.MISSING:
-            namespace[field.name] = field.default_factory()  # type: ignore[misc]
+            namespace[field.name] = field.default_factory()
     return cls(**namespace)

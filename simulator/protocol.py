@@ -49,7 +49,7 @@ def run_episode(
     dataset: Dataset,
     baseline: Baseline,
     episode: Episode,
-    on_batch: Callable[[int], None] | None = None,
+    on_batch: Callable[[int], object] | None = None,
     schedule: Iterable[np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Play one episode and return its record (the fields of results.jsonl).
@@ -74,9 +74,9 @@ def run_episode(
     for t, rows in enumerate(schedule):
         due = delays.pop_due(t)
         if due:
-            ids, due_rows = zip(*due, strict=True)
-            due_rows = np.array(due_rows)
-            client.feedback(list(ids), dataset.X[due_rows], dataset.y[due_rows])
+            due_ids, due_at = zip(*due, strict=True)
+            due_rows = np.array(due_at)
+            client.feedback(list(due_ids), dataset.X[due_rows], dataset.y[due_rows])
 
         ids, decisions = client.decide(dataset.X[rows])
         a = decisions.accept.astype(float)

@@ -114,7 +114,7 @@ def plot_regret(records: list[dict[str, Any]], path: Path) -> None:
     fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 3.8), squeeze=False)
     for ax, dataset in zip(axes[0], datasets, strict=True):
         # tab20: the grid has more variants than the default ten colours
-        ax.set_prop_cycle(color=plt.cm.tab20.colors)
+        ax.set_prop_cycle(color=plt.cm.tab20.colors)  # type: ignore[attr-defined]  # a ListedColormap
         for (d, policy), runs in groups.items():
             if d != dataset:
                 continue

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -91,7 +92,8 @@ def draw_xor_boundaries(path: Path, seed: int = 0, snapshots: tuple[int, ...] = 
     """Greedy (top) and PLOT (bottom) decision regions at a few batches, over the data."""
     dataset, grid = load_xor(seed=seed), _grid()
     fig, axes = plt.subplots(2, len(snapshots), figsize=(3.2 * len(snapshots), 6.4))
-    for row, (algorithm, params) in enumerate((("greedy", {}), ("plot", {"epsilon": 0.1}))):
+    variants: list[tuple[str, dict[str, Any]]] = [("greedy", {}), ("plot", {"epsilon": 0.1})]
+    for row, (algorithm, params) in enumerate(variants):
         _, _, frames, late_rate = run_trap(
             algorithm, seed, batches=max(snapshots), snapshots=snapshots, **params
         )

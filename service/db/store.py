@@ -377,7 +377,7 @@ class Store:
                 .where(DecisionRow.id.in_(chunk), DecisionRow.state == "pending")
                 .values(**values)
             )
-            changed += result.rowcount
+            changed += result.rowcount  # type: ignore[attr-defined]  # a CursorResult at run time
         if changed != len(deadline.ids):  # the engine's lock makes this impossible
             raise RuntimeError("overdue decisions changed under the policy lock")
         if deadline.action == "default":
@@ -430,7 +430,7 @@ class Store:
             known: dict[str, Any] = {}
             unique = list(dict.fromkeys(item.decision_id for item in items))
             for chunk in _chunks(unique):
-                for row in session.execute(
+                for found in session.execute(
                     select(
                         DecisionRow.public_id,
                         DecisionRow.id,
@@ -444,7 +444,7 @@ class Store:
                     .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
                     .where(DecisionRow.public_id.in_(chunk))
                 ):
-                    known[row.public_id] = row
+                    known[found.public_id] = found
 
             missing: list[Problem] = []
             conflicts: list[Problem] = []

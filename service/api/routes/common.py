@@ -18,7 +18,7 @@ def policy_out(record: PolicyRecord, stats: PolicyStats) -> PolicyOut:
     return PolicyOut(
         name=record.name,
         algorithm=record.algorithm,
-        params=record.params,  # type: ignore[arg-type]
+        params=record.params,
         features=record.n_features,
         applicant_schema=record.schema,
         max_exploratory=record.max_exploratory,

@@ -20,7 +20,7 @@ def outcome_items(body: FeedbackRequest) -> list[OutcomeItem]:
 def feedback_response(body: FeedbackRequest, statuses: list[str]) -> FeedbackResponse:
     return FeedbackResponse(
         results=[
-            FeedbackResult(decision_id=o.decision_id, status=s)  # type: ignore[arg-type]
+            FeedbackResult(decision_id=o.decision_id, status=s)
             for o, s in zip(body.outcomes, statuses, strict=True)
         ]
     )
