@@ -1,4 +1,7 @@
-"""Shared fixtures: small data for policy tests, and the real data folder."""
+"""Shared fixtures: small data for policy tests, and the real data folder.
+
+Plain helpers (not fixtures) live in importable modules: ``policies/policy_helpers.py``,
+``api/api_helpers.py``."""
 
 from __future__ import annotations
 
@@ -7,13 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from service.policies import POLICIES
-
-SMALL = {"steps": 10, "hidden": 8}  # fast policies for behaviour tests
-SMALL_BY_ALGORITHM = {name: dict(SMALL) for name in POLICIES} | {
-    "plot": {**SMALL, "clone_steps": 20, "epsilon": 0.5},
-}
 
 
 @pytest.fixture(scope="session")

@@ -7,10 +7,10 @@ import copy
 import numpy as np
 import pytest
 import torch
+from policy_helpers import SMALL, SMALL_BY_ALGORITHM
 
 from service.policies import PLOT, POLICIES, Decisions, limit_exploration, make_policy
 from service.policies.egreedy import EpsilonGreedy
-from tests.conftest import SMALL, SMALL_BY_ALGORITHM
 
 
 def play(policy, X, y, batches: int, batch: int = 16, seed: int = 0) -> list[Decisions]:
