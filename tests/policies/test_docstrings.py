@@ -1,11 +1,16 @@
-"""The runnable examples in the policies' docstrings are tests too."""
+"""The runnable examples in the docstrings are tests too.
+
+``pytest`` runs them itself (``--doctest-modules`` over ``service`` and ``simulator``, see
+pyproject.toml), so a new module's examples are collected without being listed anywhere. This
+file only guards against losing them: each learning module below must keep at least one example.
+"""
 
 import doctest
 import importlib
 
 import pytest
 
-MODULES = [
+DOCUMENTED = [
     "network",
     "trainer",
     "buffer",
@@ -17,8 +22,8 @@ MODULES = [
 ]
 
 
-@pytest.mark.parametrize("name", MODULES)
-def test_docstring_examples_run(name):
+@pytest.mark.parametrize("name", DOCUMENTED)
+def test_module_keeps_a_docstring_example(name):
     module = importlib.import_module(f"service.policies.{name}")
-    failures, attempted = doctest.testmod(module, raise_on_error=False, verbose=False)
-    assert attempted > 0 and failures == 0
+    examples = sum(len(test.examples) for test in doctest.DocTestFinder().find(module))
+    assert examples > 0
