@@ -33,6 +33,7 @@ from service.db.models import utcnow
 from service.db.store import (
     DeadlineResolution,
     DecisionResult,
+    HistoryLoan,
     NewDecision,
     OutcomeItem,
     PolicyRecord,
@@ -41,7 +42,7 @@ from service.db.store import (
     features_to_bytes,
     new_id,
 )
-from service.encoding import ApplicantEncoder, schema_width
+from service.encoding import APPLICANTS_LOC, ApplicantEncoder, schema_width
 from service.metrics import ServiceMetrics
 from service.policies import POLICIES, Policy, hyper_parameter_names, limit_exploration, make_policy
 
@@ -353,6 +354,50 @@ class DecisionEngine:
                 raise
         return recorded.statuses
 
+    # -- history ---------------------------------------------------------------------------------
+    def import_history(self, name: str, applicants: list[Any], repaid: Sequence[bool]) -> int:
+        """Store a lender's labelled loan book (all or none), then learn it as one batch.
+
+        The loans go through the decide path's validation (``applicants`` as a decide request
+        would send them; errors name ``["body", "loans", i, "applicant", ...]``), are stored
+        (:meth:`Store.record_history`) and then learnt, so they are in the policy's buffer from
+        its next decide on: a policy with data does not cold-start. They are not decisions of
+        the policy. If this is the policy's first batch of applicants, the schema's missing
+        statistics are frozen from it, as a first decide would. Returns the number imported.
+        """
+        _check_size("loans", len(applicants), self.max_outcomes)
+        with self._hold(name) as live:
+            try:
+                batch = live.encoder.encode(applicants)
+            except InvalidInput as error:
+                raise InvalidInput([_as_loan_problem(p) for p in error.problems]) from None
+            record = live.record
+            y = np.asarray(repaid, dtype=np.float32)
+            try:
+                self.store.record_history(
+                    record.id,
+                    [
+                        HistoryLoan(
+                            applicants[i] if record.schema is not None else None,
+                            features_to_bytes(batch.X[i]),
+                            bool(repaid[i]),
+                        )
+                        for i in range(len(applicants))
+                    ],
+                    batch.frozen_schema,
+                    self.clock(),
+                )
+                live.policy.learn(batch.X, y)
+            except BaseException:
+                self._evict(live)
+                raise
+            if batch.frozen_schema is not None:
+                live.record = replace(record, schema=batch.frozen_schema)
+                live.encoder = ApplicantEncoder(record.n_features, batch.frozen_schema)
+            if self.metrics:
+                self.metrics.observe_outcomes(name, "history", len(y))
+        return len(y)
+
     def bulk_load_labelled(self, name: str, X: np.ndarray, y: np.ndarray) -> None:
         """Store labelled rows (benchmarks, imports) and learn them, as one learn call."""
         with self._hold(name) as live:
@@ -501,6 +546,16 @@ def _check_size(field: str, size: int, limit: int) -> None:
         raise InvalidInput(
             Problem(("body", field), f"at most {limit} {field} per request", "too_long")
         )
+
+
+def _as_loan_problem(problem: Problem) -> Problem:
+    """The encoder names ``["body", "applicants", i, ...]``; in a history import the applicant
+    is ``["body", "loans", i, "applicant", ...]``."""
+    if problem.loc[:2] != APPLICANTS_LOC:
+        return problem
+    rest = problem.loc[2:]
+    loc = ("body", "loans", *rest[:1], "applicant", *rest[1:]) if rest else ("body", "loans")
+    return replace(problem, loc=loc)
 
 
 def _no_policy(name: str) -> NotFound:

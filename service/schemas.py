@@ -157,6 +157,10 @@ class PolicyStatsOut(BaseModel):
     expired: int
     model_version: int
     reward: int = Field(description="repaid - defaulted, among the outcomes received.")
+    history: int = Field(
+        0, description="Loans imported with POST .../history (in none of the counts above)."
+    )
+    history_repaid: int = Field(0, description="Of those, the repaid ones.")
 
 
 class PolicyOut(BaseModel):
@@ -253,6 +257,44 @@ class FeedbackRequest(BaseModel):
     )
 
     outcomes: list[OutcomeIn] = Field(min_length=1)
+
+
+class LoanIn(BaseModel):
+    model_config = _REQUEST
+
+    applicant: Annotated[Any, WithJsonSchema(_APPLICANT_JSON_SCHEMA)] = Field(
+        description="As a decide request would send it: a vector, or an object of the schema."
+    )
+    repaid: bool
+
+
+class HistoryRequest(BaseModel):
+    """POST /v1/policies/{name}/history: a lender's existing loan book, with outcomes.
+
+    Refused whole if any loan is bad. The loans join the policy's training buffer (from its next
+    decide on) and are not counted as its decisions.
+    """
+
+    model_config = ConfigDict(
+        **_REQUEST,
+        json_schema_extra={
+            "examples": [
+                {
+                    "loans": [
+                        {"applicant": [0.1, 2.0, -0.3, 1.0, 0.0, 0.5, 1.2, -1.0], "repaid": True}
+                    ]
+                },
+                {"loans": [{"applicant": {"age": 41, "job": "admin"}, "repaid": False}]},
+            ]
+        },
+    )
+
+    loans: list[LoanIn] = Field(min_length=1)
+
+
+class HistoryResponse(BaseModel):
+    imported: int = Field(description="Loans stored and learnt.")
+    history: int = Field(description="The policy's imported loans, all imports together.")
 
 
 class FeedbackResult(BaseModel):

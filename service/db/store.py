@@ -24,6 +24,8 @@ from service.db.session import reader_sessions, writer_sessions
 
 # Rows per IN (...) list: well under every backend's bound-parameter limit.
 _CHUNK = 500
+# The decision state and outcome source of an imported loan book's rows (record_history).
+HISTORY = "history"
 
 
 def _chunks(items: Sequence[Any], size: int = _CHUNK) -> Iterator[Sequence[Any]]:
@@ -148,6 +150,16 @@ class RecordedOutcomes:
 
 
 @dataclass(frozen=True)
+class HistoryLoan:
+    """One loan of an imported loan book: the applicant as sent (schema policies; None for a
+    vector applicant, which is its features), as encoded, and its outcome."""
+
+    applicant: Any
+    features: bytes
+    repaid: bool
+
+
+@dataclass(frozen=True)
 class PolicyStats:
     decisions: int
     accepted: int
@@ -158,6 +170,8 @@ class PolicyStats:
     pending: int
     expired: int
     model_version: int
+    history: int = 0  # imported loans (POST .../history): in no other count
+    history_repaid: int = 0
 
     @property
     def reward(self) -> int:
@@ -229,6 +243,7 @@ class Store:
             return [PolicyRecord.of(row) for row in rows]
 
     def policy_stats(self, policy_id: int) -> PolicyStats:
+        """The policy's counts; imported history loans count only in ``history``."""
         with self._read() as session:
             n, accepted, exploratory, pending, expired = session.execute(
                 select(
@@ -237,14 +252,20 @@ class Store:
                     func.coalesce(func.sum(case((DecisionRow.exploratory, 1), else_=0)), 0),
                     func.coalesce(func.sum(case((DecisionRow.state == "pending", 1), else_=0)), 0),
                     func.coalesce(func.sum(case((DecisionRow.state == "expired", 1), else_=0)), 0),
-                ).where(DecisionRow.policy_id == policy_id)
+                ).where(DecisionRow.policy_id == policy_id, DecisionRow.state != HISTORY)
             ).one()
-            outcomes, repaid = session.execute(
+            is_history = OutcomeRow.source == HISTORY
+            outcomes, repaid, history, history_repaid = session.execute(
                 select(
-                    func.count(),
-                    func.coalesce(func.sum(case((OutcomeRow.repaid, 1), else_=0)), 0),
+                    func.coalesce(func.sum(case((is_history, 0), else_=1)), 0),
+                    func.coalesce(
+                        func.sum(case((is_history, 0), (OutcomeRow.repaid, 1), else_=0)), 0
+                    ),
+                    func.coalesce(func.sum(case((is_history, 1), else_=0)), 0),
+                    func.coalesce(func.sum(case((is_history & OutcomeRow.repaid, 1), else_=0)), 0),
                 ).where(OutcomeRow.policy_id == policy_id)
             ).one()
+            outcomes = int(outcomes)
             version = session.scalar(
                 select(CheckpointRow.model_version).where(CheckpointRow.policy_id == policy_id)
             )
@@ -258,6 +279,8 @@ class Store:
             pending=int(pending),
             expired=int(expired),
             model_version=version or 0,
+            history=int(history),
+            history_repaid=int(history_repaid),
         )
 
     # -- the learned state -----------------------------------------------------------------------
@@ -551,7 +574,7 @@ class Store:
 
     def bulk_insert_labelled(self, policy_id: int, X: np.ndarray, y: np.ndarray) -> str:
         """Store labelled rows as accepted decisions with outcomes (source "bulk"), in one
-        transaction; for benchmarks and imports. Returns their learn-batch tag.
+        transaction; for benchmarks. Returns their learn-batch tag.
 
         A running engine does not see them: load before the server touches the policy, or use
         :meth:`service.engine.DecisionEngine.bulk_load_labelled`, which also learns them.
@@ -560,45 +583,89 @@ class Store:
         y = np.asarray(y).reshape(-1)
         if X.ndim != 2 or len(X) != len(y):
             raise ValueError("X must be (n, d) and y (n,)")
-        batch, now = new_id(), utcnow()
+        batch = new_id()
+        loans = [
+            HistoryLoan(None, row.tobytes(), bool(label))
+            for row, label in zip(X, y.tolist(), strict=True)
+        ]
         with self._write.begin() as session:
-            for start in range(0, len(X), 5000):
-                block = slice(start, start + 5000)
-                decision_ids = session.scalars(
-                    insert(DecisionRow).returning(DecisionRow.id, sort_by_parameter_order=True),
-                    [
-                        {
-                            "public_id": new_id(),
-                            "policy_id": policy_id,
-                            "accept": True,
-                            "p_base": 0.5,
-                            "p_decide": 0.5,
-                            "exploratory": False,
-                            "pseudo_labelled": False,
-                            "model_version": 0,
-                            "applicant": None,
-                            "features": row.tobytes(),
-                            "state": "resolved",
-                            "created_at": now,
-                        }
-                        for row in X[block]
-                    ],
-                ).all()
+            self._insert_labelled(session, policy_id, loans, "resolved", "bulk", batch, utcnow())
+        return batch
+
+    def record_history(
+        self,
+        policy_id: int,
+        loans: Sequence[HistoryLoan],
+        frozen_schema: dict[str, Any] | None = None,
+        now: datetime | None = None,
+    ) -> str:
+        """Store an imported loan book in ONE transaction; returns its learn-batch tag.
+
+        Each loan is a decision row in state ``history`` (not the policy's decision: left out of
+        its decision counts, never pending, never audited) with an outcome of source
+        ``history``. The outcome ids put the loans in the policy's buffer in import order,
+        between the outcomes before and after them, and the next checkpoint covers them: a
+        restart replays them exactly like outcomes. ``frozen_schema``: the applicant statistics,
+        if this import was the policy's first batch of applicants.
+        """
+        batch, now = new_id(), now or utcnow()
+        with self._write.begin() as session:
+            self._insert_labelled(session, policy_id, loans, HISTORY, HISTORY, batch, now)
+            if frozen_schema is not None:
                 session.execute(
-                    insert(OutcomeRow),
-                    [
-                        {
-                            "decision_id": decision_id,
-                            "policy_id": policy_id,
-                            "repaid": bool(label),
-                            "source": "bulk",
-                            "learn_batch": batch,
-                            "received_at": now,
-                        }
-                        for decision_id, label in zip(decision_ids, y[block].tolist(), strict=True)
-                    ],
+                    update(PolicyRow)
+                    .where(PolicyRow.id == policy_id)
+                    .values(applicant_schema=frozen_schema)
                 )
         return batch
+
+    @staticmethod
+    def _insert_labelled(
+        session: Session,
+        policy_id: int,
+        loans: Sequence[HistoryLoan],
+        state: str,
+        source: str,
+        batch: str,
+        now: datetime,
+    ) -> None:
+        """Labelled rows as decisions in ``state`` with outcomes from ``source``, in order."""
+        for start in range(0, len(loans), 5000):
+            block = loans[start : start + 5000]
+            decision_ids = session.scalars(
+                insert(DecisionRow).returning(DecisionRow.id, sort_by_parameter_order=True),
+                [
+                    {
+                        "public_id": new_id(),
+                        "policy_id": policy_id,
+                        "accept": True,
+                        "p_base": 0.5,
+                        "p_decide": 0.5,
+                        "exploratory": False,
+                        "pseudo_labelled": False,
+                        "model_version": 0,
+                        "applicant": loan.applicant,
+                        "features": loan.features,
+                        "state": state,
+                        "created_at": now,
+                    }
+                    for loan in block
+                ],
+            ).all()
+            session.execute(
+                insert(OutcomeRow),
+                [
+                    {
+                        "decision_id": decision_id,
+                        "policy_id": policy_id,
+                        "repaid": loan.repaid,
+                        "source": source,
+                        "learn_batch": batch,
+                        "received_at": now,
+                    }
+                    for decision_id, loan in zip(decision_ids, block, strict=True)
+                ],
+            )
 
     # -- audit -----------------------------------------------------------------------------------
     def get_decision(self, public_id: str) -> dict[str, Any] | None:
@@ -608,7 +675,7 @@ class Store:
                 select(DecisionRow, PolicyRow.name, PolicyRow.n_features, OutcomeRow)
                 .join(PolicyRow, PolicyRow.id == DecisionRow.policy_id)
                 .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
-                .where(DecisionRow.public_id == public_id)
+                .where(DecisionRow.public_id == public_id, DecisionRow.state != HISTORY)
             ).first()
         if found is None:
             return None

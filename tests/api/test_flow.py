@@ -21,6 +21,8 @@ def test_decide_feedback_decide_changes_version_and_predictions(client, db_path)
         "expired": 0,
         "model_version": 0,
         "reward": 0,
+        "history": 0,
+        "history_repaid": 0,
     }
     rng = np.random.default_rng(0)
     batch = applicants(rng, 16)
@@ -64,6 +66,8 @@ def test_decide_feedback_decide_changes_version_and_predictions(client, db_path)
         "expired": 0,
         "model_version": 2,
         "reward": n_repaid - (16 - n_repaid),
+        "history": 0,
+        "history_repaid": 0,
     }
     assert table_counts(db_path) == {
         "policies": 1,

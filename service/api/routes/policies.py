@@ -1,4 +1,4 @@
-"""/v1/policies: create, list and inspect policies; decide and feedback per policy."""
+"""/v1/policies: create, list and inspect policies; decide, feedback and history per policy."""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ from service.schemas import (
     DecideResponse,
     FeedbackRequest,
     FeedbackResponse,
+    HistoryRequest,
+    HistoryResponse,
     PolicyCreate,
     PolicyList,
     PolicyOut,
@@ -67,3 +69,14 @@ def decide(name: str, body: DecideRequest, engine: EngineDep) -> Response:
 def policy_feedback(name: str, body: FeedbackRequest, engine: EngineDep) -> FeedbackResponse:
     """Outcomes of this policy's decisions (an item of another policy: 404)."""
     return feedback_response(body, engine.feedback(outcome_items(body), policy_name=name))
+
+
+@router.post("/{name}/history", response_model=HistoryResponse, responses=errors(404, 413, 422))
+def import_history(name: str, body: HistoryRequest, engine: EngineDep) -> HistoryResponse:
+    """Import a labelled loan book the lender decided before this policy (1 to
+    max_outcomes_per_request loans, validated like decide's applicants, all or nothing): stored,
+    in the policy's buffer from its next decide on, not counted as its decisions."""
+    imported = engine.import_history(
+        name, [loan.applicant for loan in body.loans], [loan.repaid for loan in body.loans]
+    )
+    return HistoryResponse(imported=imported, history=engine.stats(engine.record(name).id).history)
