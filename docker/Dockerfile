@@ -9,10 +9,14 @@ WORKDIR /app
 # CPU torch first, from PyTorch's CPU wheel index, so pip never pulls the CUDA build.
 RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
 
+# The server's set only (pyproject.toml's core dependencies, plus the PostgreSQL driver): no
+# pandas, matplotlib or tqdm. The simulator's package is copied because the project builds as one
+# distribution; an image that also runs it (compose's `replay`) says EXTRAS=postgres,sim.
+ARG EXTRAS=postgres
 COPY pyproject.toml README.md ./
 COPY service ./service
 COPY simulator ./simulator
-RUN pip install '.[postgres]'
+RUN pip install ".[${EXTRAS}]"
 
 RUN useradd --create-home --uid 10001 plot && mkdir -p /data /runs && chown plot /data /runs
 USER plot

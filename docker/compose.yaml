@@ -33,8 +33,8 @@ services:
 
   replay:
     profiles: [replay]
-    image: plot-server
-    build: { context: .., dockerfile: docker/Dockerfile }
+    image: plot-sim   # the server's image plus the [sim] extra (pandas, matplotlib, tqdm, httpx)
+    build: { context: .., dockerfile: docker/Dockerfile, args: { EXTRAS: "postgres,sim" } }
     depends_on:
       server: { condition: service_healthy }
     environment:
