@@ -2,38 +2,50 @@
 # python3 (>= 3.11) and make.
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.installed
+# One stamp per extra installed (pyproject.toml): `sim` runs the simulator (demo, bench, grid);
+# `dev` is sim plus the peers, the test and the lint tools (test, check, lint).
+SIM    := $(VENV)/.installed-sim
+DEV    := $(VENV)/.installed-dev
+# The older name for the simulator's set (grid still says it).
+STAMP  := $(SIM)
 # The real data sets live beside the checkout (never copied in); override to point elsewhere.
 export PLOT_DATA_DIR ?= $(abspath ../shared/datasets)
 
-.PHONY: setup demo test lint bench grid delay-study clean
+.PHONY: setup demo test check lint bench grid delay-study clean
 
-$(STAMP): pyproject.toml
+$(VENV)/.installed-%: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	# torch first, pinned: the CPU wheel on this machine's disk (any other spelling may pull a
 	# multi-GB CUDA build); the project's own range is then already satisfied.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e '.[dev]'
-	touch $(STAMP)
+	$(PY) -m pip install --quiet -e '.[$*]'
+	touch $@
 
-setup: $(STAMP)
+setup: $(DEV)
 
 ## The main job on the embedded default data set: start the server on SQLite, replay the
 ## synthetic loan book with PLOT and greedy over HTTP, print the regret table, write the plots.
-demo: $(STAMP)
+demo: $(SIM)
 	$(PY) -m simulator replay --spawn --dataset synthetic --policy plot,greedy \
 		--steps 300 --seeds 2 --out runs/demo
 
-## The test suite (reads the real data from PLOT_DATA_DIR).
-test: $(STAMP)
-	$(PY) -m pytest -q
+## The gates, then the test suite (reads the real data from PLOT_DATA_DIR) with its coverage.
+## Plain `pytest` on purpose (not `python -m pytest`, which puts the checkout on sys.path): what
+## a newcomer or an IDE runs. It also runs every docstring example (pyproject.toml).
+test: check
+	$(VENV)/bin/pytest -q --cov=service --cov=simulator --cov-report=term:skip-covered
 
-lint: $(STAMP)
+## Lint, formatting, types and the import contracts; each failure stops the build.
+check: lint
+	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports --no-cache
+
+lint: $(DEV)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
 ## Speed benchmarks (docs/BENCHMARKS.md).
-bench: $(STAMP)
+bench: $(SIM)
 	$(PY) bench/bench_plot_step.py
 	$(PY) bench/bench_service.py
 
@@ -44,4 +56,4 @@ grid: $(STAMP)
 		--seeds 5 --steps 2000 --batch 32 --out runs/grid
 
 clean:
-	rm -rf runs .pytest_cache .ruff_cache
+	rm -rf runs .pytest_cache .ruff_cache .mypy_cache .coverage
