@@ -22,11 +22,11 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from datetime import datetime, timedelta
-from typing import Annotated, Any
+from typing import Any
 
 import numpy as np
 import torch
-from pydantic import AllowInfNan, ConfigDict, Strict, ValidationError, create_model
+from pydantic import ConfigDict, ValidationError, create_model
 
 from service.core.errors import InvalidInput, NotFound, Problem, ServiceError, Unavailable
 from service.db.models import utcnow
@@ -42,7 +42,7 @@ from service.db.store import (
     features_to_bytes,
     new_id,
 )
-from service.encoding import APPLICANTS_LOC, ApplicantEncoder, schema_width
+from service.encoding import APPLICANTS_LOC, ApplicantEncoder, FiniteNumber, schema_width
 from service.metrics import ServiceMetrics
 from service.policies import POLICIES, Policy, hyper_parameter_names, limit_exploration, make_policy
 
@@ -115,10 +115,10 @@ def validate_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
 
 def _finite(kind: Any) -> Any:
     if kind is float:
-        return Annotated[float, Strict(), AllowInfNan(False)]
+        return FiniteNumber
     args = typing.get_args(kind)
     if args and float in args:  # float | None
-        return Annotated[float, Strict(), AllowInfNan(False)] | None
+        return FiniteNumber | None
     return kind
 
 

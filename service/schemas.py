@@ -8,20 +8,23 @@ Unknown top-level keys are refused too, so a typo cannot silently drop an option
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import (
-    AllowInfNan,
     BaseModel,
     ConfigDict,
     Field,
-    Strict,
     WithJsonSchema,
     model_validator,
 )
 
-Algorithm = Literal["plot", "greedy", "egreedy", "neuralucb", "neural_linucb"]
-FiniteNumber = Annotated[float, Strict(), AllowInfNan(False)]
+from service.encoding import FiniteNumber
+from service.policies import POLICIES
+
+if TYPE_CHECKING:
+    Algorithm = str
+else:  # the servable algorithms, in the registry's order (not a second list to keep in step)
+    Algorithm = Literal[tuple(POLICIES)]
 MAX_FEATURES = 4096
 MAX_DEADLINE = 100 * 365 * 86400  # seconds: a century; beyond, datetime arithmetic overflows
 
