@@ -6,7 +6,7 @@ import json
 import math
 from typing import Any
 
-from service.policies import POLICIES, hyper_parameter_names
+from service.policies import ALGORITHMS, hyper_parameter_names
 
 
 def parse_value(text: str) -> Any:
@@ -39,8 +39,8 @@ def parse_policy(spec: str, global_params: dict[str, Any]) -> tuple[str, dict[st
     A global ``--param`` applies to every policy that takes a parameter of that name.
     """
     algorithm, *assignments = spec.split(":")
-    if algorithm not in POLICIES:
-        raise ValueError(f"unknown policy {algorithm!r}; choose from {sorted(POLICIES)}")
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown policy {algorithm!r}; choose from {sorted(ALGORITHMS)}")
     accepted = set(hyper_parameter_names(algorithm))
     params = {k: v for k, v in global_params.items() if k in accepted}
     params.update(parse_assignments(assignments))

@@ -144,7 +144,12 @@ class Policy(ABC):
             decisions = Decisions.accept_all(len(X))
         else:
             self._trainer.fit(
-                self._model, self._buffer.X, self._buffer.y, self._buffer.n, self.steps, self._rng
+                self._model,
+                self._buffer.X,
+                self._buffer.y,
+                self._buffer.rows(),
+                self.steps,
+                self._rng,
             )
             self._version += 1
             decisions = self._decide(X)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 import torch
 
@@ -11,7 +14,7 @@ class LabelledBuffer:
 
     Storage doubles when full, so appending is amortised O(rows appended) and training can index
     the storage directly with no copy. Rows past ``n`` are scratch space: PLOT stages its
-    pseudo-labelled points there (``stage``) so the clone trains on a view of "labelled data plus
+    pseudo-labelled points there (``staged``) so the clone trains on a view of "labelled data plus
     pseudo points" without concatenating the whole buffer every batch.
 
     Examples
@@ -54,22 +57,42 @@ class LabelledBuffer:
         self._reserve(self.n + k)
         self.X[self.n : self.n + k] = X
         self.y[self.n : self.n + k] = y
-        self.weight[self.n : self.n + k] = 1.0  # the rows may have held staged pseudo points
         self.n += k
         self.n_positive += int(y.sum().item())
 
-    def stage(self, X: torch.Tensor, y: float, weight: torch.Tensor | float) -> np.ndarray:
-        """Write temporary rows just past the labelled ones; return their row indices.
+    def rows(self) -> np.ndarray:
+        """The indices of the labelled rows, ``0..n-1``, as the trainer takes them."""
+        return np.arange(self.n)
 
-        They are not part of the buffer (``n`` is unchanged) and the next ``stage`` or
-        ``append`` overwrites them.
+    @contextmanager
+    def staged(
+        self, X: torch.Tensor, y: float, weight: torch.Tensor | float
+    ) -> Iterator[np.ndarray]:
+        """Write temporary rows just past the labelled ones for the duration of a ``with``.
+
+        Yields their row indices. They are never part of the buffer (``n`` is unchanged), and on
+        exit their weights are reset to 1, so nothing staged can leak into rows appended later.
+
+        Examples
+        --------
+        >>> import torch
+        >>> buffer = LabelledBuffer(n_features=1)
+        >>> with buffer.staged(torch.zeros(2, 1), 1.0, 5.0) as rows:
+        ...     rows.tolist(), buffer.weight[rows].tolist()
+        ([0, 1], [5.0, 5.0])
+        >>> len(buffer), buffer.weight[:2].tolist()
+        (0, [1.0, 1.0])
         """
         k = len(X)
         self._reserve(self.n + k)
-        self.X[self.n : self.n + k] = X
-        self.y[self.n : self.n + k] = y
-        self.weight[self.n : self.n + k] = weight
-        return np.arange(self.n, self.n + k)
+        rows = np.arange(self.n, self.n + k)
+        self.X[rows] = X
+        self.y[rows] = y
+        self.weight[rows] = weight
+        try:
+            yield rows
+        finally:
+            self.weight[rows] = 1.0
 
     @property
     def labelled_X(self) -> torch.Tensor:

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from service.policies.base import Decisions, Policy
+from service.policies.network import MLP
 
 
 class PLOT(Policy):
@@ -107,52 +108,50 @@ class PLOT(Policy):
         self._optimistic_model = self._model
 
     def _decide(self, X: torch.Tensor) -> Decisions:
+        # 1. the base model theta_t has just been fitted on D_t (Policy.decide)
         base_logits = self._model.logits(X)
+        # 2. pseudo set: coin-selected base rejects
         coin = torch.from_numpy(self._rng.random(len(X)) < self.epsilon)
         pseudo = coin & (base_logits < 0)
-        if not pseudo.any():
+        if not pseudo.any():  # the clone of an empty pseudo set is the base model
             self._optimistic_model = self._model
             return Decisions.from_logits(base_logits, base_logits, pseudo)
-
-        pseudo_X = X[pseudo]
-        labelled_rows, near, near_positive = self._focus(pseudo_X)
-        weights = self._pseudo_weights(near, near_positive)
-        pseudo_rows = self._buffer.stage(pseudo_X, 1.0, weights)
-        rows = (
-            pseudo_rows[-1] + 1
-            if labelled_rows is None
-            else np.concatenate([labelled_rows, pseudo_rows])
-        )
-        clone = self._model.clone()
-        weighted = self.weight_schedule == "theorem" or self.weight != 1.0
-        steps = 8 * self.steps if self.clone_steps is None else self.clone_steps
-        self._trainer.fit(
-            clone,
-            self._buffer.X,
-            self._buffer.y,
-            int(rows) if labelled_rows is None else rows,
-            steps,
-            self._rng,
-            weight=self._buffer.weight if weighted else None,
-        )
-        self._optimistic_model = clone
-
-        clone_logits = clone.logits(X)
+        # 3. the clone, trained on D_t(R) plus the pseudo points with label 1 and weight W_t
+        self._optimistic_model = self._optimistic_clone(X[pseudo])
+        # 4. decide with the clone (all of the batch, or only the pseudo points)
+        clone_logits = self._optimistic_model.logits(X)
         if self.decide_with == "selected":
             clone_logits = torch.where(pseudo, clone_logits, base_logits)
         return Decisions.from_logits(base_logits, clone_logits, pseudo)
 
-    def _focus(
-        self, pseudo_X: torch.Tensor
-    ) -> tuple[np.ndarray | None, torch.Tensor, torch.Tensor]:
-        """Rows of ``D_t(R)`` (None: all of them) and, per pseudo point, the labelled points and
-        labelled positives within ``R`` (``A_t`` and ``D_t`` of the theorem)."""
-        n = self._buffer.n
+    def _optimistic_clone(self, pseudo_X: torch.Tensor) -> MLP:
+        """Copy the base model and train the copy on ``D_t(R)`` plus ``(x, 1)`` for each pseudo
+        point, weighted ``W_t``: the minimiser of ``L^C`` within the clone's step budget."""
+        focus_rows, near, near_positive = self._focus(pseudo_X)
+        weights = self._pseudo_weights(near, near_positive)
+        clone = self._model.clone()
+        weighted = self.weight_schedule == "theorem" or self.weight != 1.0
+        steps = 8 * self.steps if self.clone_steps is None else self.clone_steps
+        with self._buffer.staged(pseudo_X, 1.0, weights) as pseudo_rows:
+            self._trainer.fit(
+                clone,
+                self._buffer.X,
+                self._buffer.y,
+                np.concatenate([focus_rows, pseudo_rows]),
+                steps,
+                self._rng,
+                weight=self._buffer.weight if weighted else None,
+            )
+        return clone
+
+    def _focus(self, pseudo_X: torch.Tensor) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
+        """Rows of ``D_t(R)`` and, per pseudo point, the labelled points and labelled positives
+        within ``R`` of it (``A_t`` and ``D_t`` of the theorem)."""
         if self.radius is None or math.isinf(self.radius):
             k = len(pseudo_X)
             return (
-                None,
-                torch.full((k,), float(n)),
+                self._buffer.rows(),
+                torch.full((k,), float(self._buffer.n)),
                 torch.full((k,), float(self._buffer.n_positive)),
             )
         within = torch.cdist(self._buffer.labelled_X, pseudo_X) <= self.radius  # (n, k)

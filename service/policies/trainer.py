@@ -42,6 +42,10 @@ class Trainer:
         Minibatch size (32).
     betas, eps
         Adam's moment decay rates and denominator guard (PyTorch's defaults).
+    weight_decay
+        L2 penalty ``lambda`` added to the gradient, ``g <- g + lambda theta``, as
+        ``torch.optim.Adam(weight_decay=...)`` does (0: none, the authors' setting). It keeps the
+        network's logits from running off to +-infinity on data it can memorise.
 
     Examples
     --------
@@ -51,7 +55,7 @@ class Trainer:
     >>> X = torch.from_numpy(rng.standard_normal((256, 2)).astype(np.float32))
     >>> y = (X[:, 0] > 0).float()
     >>> net = MLP(2, 8, rng)
-    >>> Trainer(lr=0.05).fit(net, X, y, rows=256, steps=300, rng=rng)
+    >>> Trainer(lr=0.05).fit(net, X, y, rows=np.arange(256), steps=300, rng=rng)
     >>> float(((net.logits(X) >= 0).float() == y).float().mean()) > 0.95
     True
 
@@ -67,11 +71,13 @@ class Trainer:
         batch_size: int = 32,
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
+        weight_decay: float = 0.0,
     ):
         self.lr = lr
         self.batch_size = batch_size
         self.betas = betas
         self.eps = eps
+        self.weight_decay = weight_decay
 
     @torch.no_grad()
     def fit(
@@ -79,7 +85,7 @@ class Trainer:
         net: MLP,
         X: torch.Tensor,
         y: torch.Tensor,
-        rows: np.ndarray | int,
+        rows: np.ndarray,
         steps: int,
         rng: np.random.Generator,
         weight: torch.Tensor | None = None,
@@ -94,7 +100,7 @@ class Trainer:
             Storage tensors of shape ``(N, d)``, ``(N,)``, ``(N,)``; only ``rows`` of them are
             used, so a caller can train on a prefix or a subset without copying.
         rows
-            Either a count ``n`` (train on rows ``0..n-1``) or an array of row indices.
+            The indices of the rows to train on (``np.arange(n)`` for the first ``n``).
         steps
             Number of Adam steps.
         rng
@@ -154,13 +160,15 @@ class Trainer:
                     lr=self.lr,
                     beta1=beta1,
                     beta2=beta2,
-                    weight_decay=0.0,
+                    weight_decay=self.weight_decay,
                     eps=self.eps,
                     amsgrad=False,
                     maximize=False,
                 )
             else:
                 t = step + 1
+                if self.weight_decay:
+                    grad.add_(theta, alpha=self.weight_decay)
                 exp_avg.lerp_(grad, 1 - beta1)
                 exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
                 torch.sqrt(exp_avg_sq, out=denom).div_((1 - beta2**t) ** 0.5).add_(self.eps)
@@ -168,14 +176,11 @@ class Trainer:
 
 
 def _minibatch_indices(
-    rows: np.ndarray | int, steps: int, batch_size: int, rng: np.random.Generator
+    rows: np.ndarray, steps: int, batch_size: int, rng: np.random.Generator
 ) -> Iterator[torch.Tensor]:
     """Each step's row indices, drawn a chunk of steps at a time: one generator call per chunk
     (the same stream as one call for all steps) and bounded memory for any step count."""
+    rows = np.asarray(rows, dtype=np.int64)
     for start in range(0, steps, _DRAW_CHUNK):
         size = (min(_DRAW_CHUNK, steps - start), batch_size)
-        if isinstance(rows, int | np.integer):
-            draws = rng.integers(0, int(rows), size=size)
-        else:
-            draws = np.asarray(rows)[rng.integers(0, len(rows), size=size)]
-        yield from torch.from_numpy(draws)
+        yield from torch.from_numpy(rows[rng.integers(0, len(rows), size=size)])

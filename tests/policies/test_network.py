@@ -42,7 +42,7 @@ def test_training_matches_autograd_and_torch_adam(weighted: bool, fused: bool, m
 
     # the same minibatches for both: replay the trainer's draws from a copy of its generator
     draws = np.random.default_rng(1).integers(0, n, size=(steps, 32))
-    Trainer(lr=0.01).fit(net, X, y, n, steps, np.random.default_rng(1), weight=weight)
+    Trainer(lr=0.01).fit(net, X, y, np.arange(n), steps, np.random.default_rng(1), weight=weight)
 
     optimizer = torch.optim.Adam(twin.parameters(), lr=0.01)
     for idx in draws:

@@ -70,7 +70,7 @@ def test_pseudo_set_is_coin_and_base_rejects(two_blobs):
         # replay the policy's own steps on a copy: base training, then the coin
         twin = copy.deepcopy(policy)
         twin._trainer.fit(
-            twin._model, twin._buffer.X, twin._buffer.y, twin._buffer.n, twin.steps, twin._rng
+            twin._model, twin._buffer.X, twin._buffer.y, twin._buffer.rows(), twin.steps, twin._rng
         )
         base_rejects = twin._model.logits(torch.from_numpy(batch)).numpy() < 0
         coin = twin._rng.random(32) < 0.3
