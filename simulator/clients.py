@@ -10,7 +10,7 @@ from service.policies import Decisions, Policy, limit_exploration
 
 
 class PolicyClient(Protocol):
-    """The two calls a lender makes."""
+    """The calls a lender makes: decide and feedback, and once, at the start, a history import."""
 
     def decide(self, X: np.ndarray) -> tuple[list[Any], Decisions]:
         """Decisions for a batch, and an id per applicant to report its outcome under."""
@@ -18,6 +18,10 @@ class PolicyClient(Protocol):
 
     def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
         """Outcomes (``y = 1`` repaid) of accepted applicants ``ids`` (rows ``X``)."""
+        ...
+
+    def import_history(self, X: np.ndarray, y: np.ndarray) -> None:
+        """A loan book decided before the policy existed: rows ``X`` with outcomes ``y``."""
         ...
 
 
@@ -38,6 +42,10 @@ class LocalClient:
     def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
         self.policy.learn(X, y)
 
+    def import_history(self, X: np.ndarray, y: np.ndarray) -> None:
+        # what the server's POST /v1/policies/{name}/history does: one learn call, no decision
+        self.policy.learn(X, y)
+
 
 class RecordingClient:
     """Wraps a client and keeps every batch's decisions (for figures and tests)."""
@@ -53,3 +61,6 @@ class RecordingClient:
 
     def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
         self.client.feedback(ids, X, y)
+
+    def import_history(self, X: np.ndarray, y: np.ndarray) -> None:
+        self.client.import_history(X, y)

@@ -26,11 +26,11 @@ import torch
 from tqdm import tqdm
 
 from service.policies import make_policy
-from simulator.baseline import Baseline, fit_baseline
+from simulator.baseline import Baseline, cached_baseline
 from simulator.cli_args import parse_args
 from simulator.clients import LocalClient
 from simulator.datasets import Dataset, load_dataset
-from simulator.protocol import Episode, run_episode
+from simulator.protocol import STARTS, Episode, run_episode
 from simulator.report import write_report
 from simulator.specs import check_global_params, parse_assignments, parse_policy
 
@@ -55,6 +55,14 @@ class Args:
     """outcome delay: 0, fixed:K or geometric:MEAN (in batches)"""
     order: str = "iid"
     """iid (with replacement, the paper's protocol) or file (each row once, in file order)"""
+    start: str = "cold"
+    """cold (no data: the first batch is accepted whole) or incumbent (the policy starts from
+    the outcomes of the loans an incumbent scorecard granted among --history applicants;
+    simulator/incumbent.py)"""
+    history: int = 2000
+    """N, history applicants the incumbent decides before batch 1 (--start incumbent)"""
+    incumbent_accept: float = 0.3
+    """F, the share of the history applicants the incumbent lends to (its top F by score)"""
     label: str | None = None
     """csv data sets: the label column"""
     positive: str | None = None
@@ -65,6 +73,9 @@ class Args:
     """exploration budget: at most this many optimism-driven accepts per batch (None: no cap)"""
     baseline_steps: int = 20_000
     """Adam steps of the full-data regret baseline"""
+    baseline_cache: str = ""
+    """folder of the fitted baselines' cache ('' : $PLOT_CACHE_DIR, else ~/.cache/plot-lending;
+    'off': refit every time)"""
     workers: int = 0
     """parallel processes (0: one per core)"""
     out: str = "runs/experiment"
@@ -99,15 +110,32 @@ def _load(
     return load_dataset(name)
 
 
+def episode_of(args: Args, seed: int) -> Episode:
+    """The protocol's knobs of one run."""
+    return Episode(
+        args.steps,
+        args.batch,
+        seed,
+        args.delay,
+        args.order,
+        args.start,
+        args.history,
+        args.incumbent_accept,
+    )
+
+
 def plan(args: Args) -> list[Run]:
-    """Every run of the grid, with each data set's full-data baseline fitted once."""
+    """Every run of the grid, with each data set's full-data baseline fitted once (or read
+    from the cache)."""
+    if args.start not in STARTS:
+        raise ValueError(f"--start must be one of {STARTS}, got {args.start!r}")
     global_params = parse_assignments(args.params)
     policies = [(spec, *parse_policy(spec, global_params)) for spec in args.policies.split(",")]
     check_global_params(global_params, [algorithm for _, algorithm, _ in policies])
     runs = []
     for name in [n for n in args.datasets.split(",") if n]:
         dataset = load(args, name)
-        baseline = fit_baseline(dataset, steps=args.baseline_steps)
+        baseline = cached_baseline(dataset, args.baseline_steps, args.baseline_cache)
         tqdm.write(
             f"{name}: n={len(dataset.y)} d={dataset.n_features} "
             f"full-data baseline accuracy {baseline.accuracy:.4f}"
@@ -133,7 +161,7 @@ def run_in_process(job: tuple[Args, Run]) -> dict[str, Any]:
     seed_everything(run.seed)
     dataset = load(args, run.dataset)
     policy = make_policy(run.algorithm, dataset.n_features, **{"seed": run.seed, **run.params})
-    episode = Episode(args.steps, args.batch, run.seed, args.delay, args.order)
+    episode = episode_of(args, run.seed)
     client = LocalClient(policy, max_exploratory=args.max_exploratory)
     record = run_episode(client, dataset, run.baseline, episode)
     return {

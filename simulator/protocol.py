@@ -3,12 +3,19 @@
 For t = 1..T: draw a batch of B applicants, let the policy decide, collect reward
 ``a (2y - 1)``, and hand the labels of accepted applicants back (now or later). Regret is
 counted decision by decision against the full-data baseline.
+
+Two starts: ``cold`` (the paper's: the policy starts with no data, so its first batch is
+accepted whole) and ``incumbent`` (a lender's: before batch 1 the policy is given the outcomes of
+the loans an incumbent scorecard granted among N history applicants, :mod:`simulator.incumbent`).
+In both, the incumbent scores every batch applicant, so every record says how often the policy
+lent to applicants the incumbent would have rejected, and what the incumbent itself would have
+earned on the same batches.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -18,6 +25,10 @@ from simulator.baseline import Baseline
 from simulator.clients import PolicyClient
 from simulator.datasets import Dataset
 from simulator.delays import DelayQueue
+from simulator.incumbent import build_history
+
+HISTORY_CHUNK = 5000  # loans per history import: the same grouping in process and over HTTP
+STARTS = ("cold", "incumbent")
 
 
 @dataclass(frozen=True)
@@ -29,16 +40,23 @@ class Episode:
     seed: int = 0
     delay: str = "0"
     order: str = "iid"
+    start: str = "cold"
+    history: int = 2000
+    incumbent_accept: float = 0.3
 
 
-def batches(dataset: Dataset, episode: Episode, rng: np.random.Generator):
-    """Row indices of each batch: i.i.d. with replacement, or each row once in file order."""
+def batches(
+    dataset: Dataset, episode: Episode, rng: np.random.Generator, first_row: int = 0
+) -> Iterator[np.ndarray]:
+    """Row indices of each batch: i.i.d. with replacement, or each row once in file order
+    (from ``first_row`` on: with an incumbent start the file's first rows are its history)."""
     n = len(dataset.y)
     if episode.order == "iid":
         for _ in range(episode.steps):
             yield rng.integers(0, n, size=episode.batch)
     elif episode.order == "file":
-        for start in range(0, min(n, episode.steps * episode.batch), episode.batch):
+        end = min(n, first_row + episode.steps * episode.batch)
+        for start in range(first_row, end, episode.batch):
             yield np.arange(start, min(start + episode.batch, n))
     else:
         raise ValueError(f"order must be 'iid' or 'file', got {episode.order!r}")
@@ -55,9 +73,29 @@ def run_episode(
     """Play one episode and return its record (the fields of results.jsonl).
 
     ``schedule`` replaces the protocol's batch draws with given row indices (a scenario such as a
-    context shift); ``on_batch(t)`` is called after each batch (progress bars, snapshots).
+    context shift); ``on_batch(t)`` is called after each batch (progress bars, snapshots). With
+    ``episode.start == "incumbent"`` the client first imports the incumbent's loan book
+    (``client.import_history``, in chunks of ``HISTORY_CHUNK`` loans).
     """
+    if episode.start not in STARTS:
+        raise ValueError(f"start must be one of {STARTS}, got {episode.start!r}")
     started = time.perf_counter()
+    history = build_history(
+        dataset, episode.seed, episode.history, episode.incumbent_accept, episode.order
+    )
+    incumbent = history.incumbent
+    first_row = 0
+    if episode.start == "incumbent":
+        if episode.order == "file":
+            first_row = len(history.rows)
+            if first_row >= len(dataset.y):
+                raise ValueError(
+                    f"--history {episode.history} leaves no row of the file to replay "
+                    f"({len(dataset.y)} rows)"
+                )
+        for begin in range(0, len(history.accepted), HISTORY_CHUNK):
+            rows = history.accepted[begin : begin + HISTORY_CHUNK]
+            client.import_history(dataset.X[rows], dataset.y[rows])
     sampler = np.random.default_rng(episode.seed)
     delays = DelayQueue(episode.delay, np.random.default_rng((episode.seed, 1)))
     y_reward = 2.0 * dataset.y - 1.0  # +1 repaid, -1 default
@@ -68,9 +106,13 @@ def run_episode(
     n_decided = n_accepted = n_exploratory = 0
     # pseudo-labelled points by true label: [negatives, positives], and how many were accepted
     pseudo_seen, pseudo_accepted = np.zeros(2, int), np.zeros(2, int)
+    # batch applicants by the incumbent's decision: [it rejects, it accepts], and the policy's
+    # accepts among them; the incumbent's own reward on the same applicants
+    incumbent_seen, incumbent_agreed = np.zeros(2, int), np.zeros(2, int)
+    incumbent_reward = 0.0
 
     if schedule is None:
-        schedule = batches(dataset, episode, sampler)
+        schedule = batches(dataset, episode, sampler, first_row)
     for t, rows in enumerate(schedule):
         due = delays.pop_due(t)
         if due:
@@ -94,6 +136,10 @@ def run_episode(
         labels = dataset.y[rows]
         np.add.at(pseudo_seen, labels[decisions.pseudo_labelled], 1)
         np.add.at(pseudo_accepted, labels[decisions.pseudo_labelled & decisions.accept], 1)
+        incumbent_lends = incumbent.accepts(dataset.X[rows])
+        np.add.at(incumbent_seen, incumbent_lends.astype(int), 1)
+        np.add.at(incumbent_agreed, incumbent_lends[decisions.accept].astype(int), 1)
+        incumbent_reward += float((incumbent_lends * y_reward[rows]).sum())
 
         accepted = np.flatnonzero(decisions.accept)
         delays.push(t, [(ids[i], rows[i]) for i in accepted])
@@ -128,6 +174,23 @@ def run_episode(
         "pseudo_accept_curve_pos": [round(float(r), 4) for r in every_10th[:, 1]],
         "pseudo_accept_curve_neg": [round(float(r), 4) for r in every_10th[:, 0]],
         "outcomes_undelivered": len(delays),
+        "start": episode.start,
+        "history": episode.history,
+        "incumbent_accept": episode.incumbent_accept,
+        # the loans given to the policy before batch 1 (0 with a cold start)
+        "history_loans": len(history.accepted) if episode.start == "incumbent" else 0,
+        "history_repaid": int(dataset.y[history.accepted].sum())
+        if episode.start == "incumbent"
+        else 0,
+        # the policy's acceptance among batch applicants the incumbent would reject / accept
+        "accept_rate_incumbent_rejects": float(incumbent_agreed[0] / incumbent_seen[0])
+        if incumbent_seen[0]
+        else None,
+        "accept_rate_incumbent_accepts": float(incumbent_agreed[1] / incumbent_seen[1])
+        if incumbent_seen[1]
+        else None,
+        "incumbent_reward": incumbent_reward,
+        "incumbent_accept_rate": float(incumbent_seen[1] / max(n_decided, 1)),
         "wall_s": time.perf_counter() - started,
         "regret_curve": regret_curve,
         "reward_curve": reward_curve,

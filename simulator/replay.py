@@ -31,11 +31,20 @@ from tqdm import tqdm
 
 from service.policies import Decisions
 from simulator.cli_args import parse_args
-from simulator.experiment import Args, collect, command_line, load, plan, seed_everything
-from simulator.protocol import Episode, run_episode
+from simulator.experiment import (
+    Args,
+    collect,
+    command_line,
+    episode_of,
+    load,
+    plan,
+    seed_everything,
+)
+from simulator.protocol import run_episode
 from simulator.report import write_report
 
 FEEDBACK_CHUNK = 5000  # outcomes per feedback request; the server's default cap is 10,000
+# (history imports are chunked by the protocol, simulator.protocol.HISTORY_CHUNK, 5000 loans)
 
 
 @dataclass
@@ -98,6 +107,14 @@ class HttpClient:
             exploratory=column("exploratory", bool),
             pseudo_labelled=column("pseudo_labelled", bool),
         )
+
+    def import_history(self, X: np.ndarray, y: np.ndarray) -> None:
+        """One POST /v1/policies/{name}/history with these loans (all or nothing)."""
+        loans = [
+            {"applicant": x, "repaid": bool(label)}
+            for x, label in zip(X.tolist(), y.tolist(), strict=True)
+        ]
+        _check(self.http.post(f"/v1/policies/{self.name}/history", json={"loans": loans}))
 
     def feedback(self, ids: list[Any], X: np.ndarray, y: np.ndarray) -> None:
         outcomes = [
@@ -174,7 +191,7 @@ def replay(args: ReplayArgs, url: str) -> Iterator[dict[str, Any]]:
                 client = HttpClient.create(
                     http, run.algorithm, params, dataset.n_features, args.max_exploratory
                 )
-                episode = Episode(args.steps, args.batch, run.seed, args.delay, args.order)
+                episode = episode_of(args, run.seed)
                 with tqdm(
                     total=args.steps, desc=f"{run.dataset} {run.label} seed {run.seed}", leave=False
                 ) as bar:
@@ -193,8 +210,17 @@ def replay(args: ReplayArgs, url: str) -> Iterator[dict[str, Any]]:
     return records()
 
 
-def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
-    args = parse_args(ReplayArgs, argv, prog="plot-sim")
+def main(argv: list[str] | None = None) -> list[dict[str, Any]] | None:
+    """``plot-sim [replay] FLAGS`` and ``python -m simulator replay FLAGS``.
+
+    Returns the records when given ``argv`` (scripts, tests); as the ``plot-sim`` console script
+    (``argv`` None) it returns None, since a console script exits with what its function returns
+    and a non-empty list would be exit status 1.
+    """
+    words = sys.argv[1:] if argv is None else argv
+    if words[:1] == ["replay"]:  # plot-sim replay ...: the subcommand's spelling, accepted too
+        words = words[1:]
+    args = parse_args(ReplayArgs, words, prog="plot-sim")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as stack:
@@ -202,10 +228,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
         n_runs = len(args.policies.split(",")) * len(args.datasets.split(",")) * args.seeds
         records = collect(replay(args, url), n_runs, out)
     command = (
-        command_line("replay", argv)
+        command_line("replay", words)
         if argv is not None
         else shlex.join(["plot-sim", *sys.argv[1:]])
     )
     write_report(records, out, "Replay over HTTP", command)
     print((out / "summary.md").read_text())
-    return records
+    return records if argv is not None else None

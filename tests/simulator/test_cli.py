@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -151,3 +155,34 @@ def test_replay_takes_an_infinite_radius_like_the_experiment(tmp_path):
             flags += ["--workers", "1"]
         (record,) = command(flags)
         assert record["steps"] == 3
+
+
+def _jsonl(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_plot_sim_replay_and_plot_sim_alone_both_run(tmp_path):
+    """``plot-sim replay ...`` (the subcommand's spelling) and ``plot-sim ...`` are the same
+    command; with --start incumbent the replay over HTTP equals the in-process experiment."""
+    script = Path(sys.executable).with_name("plot-sim")
+    if not script.exists():
+        pytest.skip("plot-sim is not installed in this environment")
+    flags = ["--dataset", "synthetic", "--policy", "plot", "--seeds", "1", "--steps", "6"]
+    flags += ["--batch", "8", "--param", "steps=5", "--param", "clone_steps=10"]
+    flags += ["--baseline-steps", "100", "--baseline-cache", "off"]
+    incumbent = ["--start", "incumbent", "--history", "100"]
+    run = functools.partial(subprocess.run, check=True, capture_output=True, timeout=300)
+    run([script, "replay", "--spawn", *flags, *incumbent, "--out", tmp_path / "replay"])
+    run([script, "--spawn", *flags, "--out", tmp_path / "bare"])
+    local_flags = [*flags, *incumbent, "--workers", "1", "--out", tmp_path / "local"]
+    run([sys.executable, "-m", "simulator", "experiment", *local_flags])
+    http, bare, local = (
+        _jsonl(tmp_path / d / "results.jsonl")[0] for d in ("replay", "bare", "local")
+    )
+    assert http["client"] == bare["client"] == "http" and local["client"] == "in-process"
+    assert http["start"] == local["start"] == "incumbent" and bare["start"] == "cold"
+    assert http["history_loans"] == local["history_loans"] == 30
+    assert http["regret_curve"] == local["regret_curve"]
+    assert http["accept_rate_incumbent_rejects"] == local["accept_rate_incumbent_rejects"]
+    assert "plot-sim replay --spawn" in (tmp_path / "replay" / "summary.md").read_text()
+    assert bare["exploratory_accepts"] >= 8  # the cold start lends to its first batch whole

@@ -77,3 +77,30 @@ def test_http_replay_matches_with_an_exploration_budget(synthetic, http):
     for ours, theirs in zip(local.decisions, remote.decisions, strict=True):
         np.testing.assert_array_equal(ours.accept, theirs.accept)
         assert theirs.exploratory.sum() <= 1
+
+
+@pytest.mark.parametrize("algorithm", ["plot", "greedy"])
+def test_http_replay_matches_with_an_incumbent_start(algorithm, http):
+    """--start incumbent: the loan book goes through POST .../history, the same rows as the
+    in-process runner's learn, so the two make the same decisions from batch 1 on."""
+    dataset = load_dataset("xor", seed=0)
+    baseline = fit_baseline(dataset, steps=300)
+    episode = Episode(steps=12, batch=16, seed=2, start="incumbent", history=500)
+    params = {"seed": 2, **PARAMS["plot"]} if algorithm == "plot" else {"seed": 2, "steps": 20}
+
+    local = RecordingClient(LocalClient(make_policy(algorithm, dataset.n_features, **params)))
+    remote = RecordingClient(HttpClient.create(http, algorithm, params, dataset.n_features))
+    local_record = run_episode(local, dataset, baseline, episode)
+    remote_record = run_episode(remote, dataset, baseline, episode)
+
+    for ours, theirs in zip(local.decisions, remote.decisions, strict=True):
+        np.testing.assert_array_equal(ours.accept, theirs.accept)
+        np.testing.assert_allclose(ours.p_decide, theirs.p_decide, rtol=0, atol=1e-12)
+    for key in ("regret_curve", "reward", "accept_rate_incumbent_rejects", "incumbent_reward"):
+        assert local_record[key] == remote_record[key], key
+    # no accept-all first batch: the first decide already used a trained model
+    assert not remote.decisions[0].accept.all()
+    assert 0 < remote.decisions[0].p_base.min() < 0.5 < remote.decisions[0].p_base.max()
+    stats = http.get(f"/v1/policies/{remote.client.name}").json()["stats"]
+    assert stats["history"] == remote_record["history_loans"] == 150
+    assert stats["decisions"] == 12 * 16
