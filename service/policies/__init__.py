@@ -19,12 +19,14 @@ from service.policies.greedy import Greedy
 from service.policies.neural_linucb import NeuralLinUCB
 from service.policies.neuralucb import NeuralUCB
 from service.policies.plot import PLOT
+from service.policies.plot_paper import PaperPLOT
 from service.policies.vw_base import VWPolicy
 from service.policies.vw_epsilon import VWEpsilon
 from service.policies.vw_squarecb import VWSquareCB
 
 POLICIES: dict[str, type[Policy]] = {
     "plot": PLOT,
+    "plot_paper": PaperPLOT,
     "greedy": Greedy,
     "egreedy": EpsilonGreedy,
     "neuralucb": NeuralUCB,

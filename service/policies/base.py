@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
@@ -111,6 +112,9 @@ class Policy(ABC):
         Minibatch size of those steps (32).
     seed
         Seeds the policy's private generator: initial weights, minibatches, coins.
+    weight_decay
+        L2 penalty of the network's training (0: none, the authors' setting); see
+        :class:`~service.policies.trainer.Trainer`.
     """
 
     def __init__(
@@ -121,16 +125,20 @@ class Policy(ABC):
         steps: int = 100,
         batch_size: int = 32,
         seed: int = 0,
+        weight_decay: float = 0.0,
     ):
+        if not (math.isfinite(weight_decay) and weight_decay >= 0):
+            raise ValueError(f"weight_decay must be a finite number >= 0, got {weight_decay}")
         self.n_features = n_features
         self.hidden = hidden
         self.lr = lr
         self.steps = steps
         self.batch_size = batch_size
         self.seed = seed
+        self.weight_decay = weight_decay
         self._rng = np.random.default_rng(seed)
         self._model = MLP(n_features, hidden, self._rng)
-        self._trainer = Trainer(lr=lr, batch_size=batch_size)
+        self._trainer = Trainer(lr=lr, batch_size=batch_size, weight_decay=weight_decay)
         self._buffer = LabelledBuffer(n_features)
         self._version = 0
         self._n_batches = 0

@@ -30,7 +30,7 @@ class EpsilonGreedy(Policy):
         Batches over which it decays.
     schedule
         ``"linear"`` or ``"exponential"``.
-    hidden, lr, steps, batch_size, seed
+    hidden, lr, steps, batch_size, seed, weight_decay
         The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
@@ -52,12 +52,13 @@ class EpsilonGreedy(Policy):
         steps: int = 100,
         batch_size: int = 32,
         seed: int = 0,
+        weight_decay: float = 0.0,
     ):
         if schedule not in ("linear", "exponential"):
             raise ValueError(f"schedule must be 'linear' or 'exponential', got {schedule!r}")
         if not (0 < epsilon_end <= 1 and 0 < epsilon_start <= 1):
             raise ValueError("need epsilon_start and epsilon_end in (0, 1]")
-        super().__init__(n_features, hidden, lr, steps, batch_size, seed)
+        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
         self.epsilon_start = epsilon_start
         self.epsilon_end = epsilon_end
         self.horizon = horizon

@@ -24,7 +24,7 @@ class NeuralLinUCB(Policy):
         Exploration scale; the paper's grid is {0.1, 1, 4, 10}.
     lam
         Ridge term of ``A``.
-    hidden, lr, steps, batch_size, seed
+    hidden, lr, steps, batch_size, seed, weight_decay
         The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
@@ -47,8 +47,9 @@ class NeuralLinUCB(Policy):
         steps: int = 100,
         batch_size: int = 32,
         seed: int = 0,
+        weight_decay: float = 0.0,
     ):
-        super().__init__(n_features, hidden, lr, steps, batch_size, seed)
+        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
         self.alpha = alpha
         self.lam = lam
         self._design = lam * torch.eye(hidden + 1, dtype=torch.float64)

@@ -30,7 +30,7 @@ class NeuralUCB(Policy):
         Exploration scale.
     lam
         Ridge term of ``Z``.
-    hidden, lr, steps, batch_size, seed
+    hidden, lr, steps, batch_size, seed, weight_decay
         The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
@@ -54,8 +54,9 @@ class NeuralUCB(Policy):
         steps: int = 100,
         batch_size: int = 32,
         seed: int = 0,
+        weight_decay: float = 0.0,
     ):
-        super().__init__(n_features, hidden, lr, steps, batch_size, seed)
+        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
         self.nu = nu
         self.lam = lam
         self._z_diag = torch.full_like(self._model.theta, lam)

@@ -18,7 +18,9 @@ class PLOT(Policy):
     ``D_t`` (true labels only):
 
     1. toss a coin ``q_j ~ Bernoulli(epsilon)`` per applicant;
-    2. pseudo set ``B~_t = {x_j : q_j = 1 and f_theta_t(x_j) < 0}`` (coin and base rejects);
+    2. pseudo set ``B~_t = {x_j : q_j = 1 and -kappa <= f_theta_t(x_j) < 0}`` (coin and base
+       rejects, within a margin ``kappa`` of the boundary in logit space; ``kappa = inf`` is the
+       paper);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
 
            L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
@@ -43,6 +45,9 @@ class PLOT(Policy):
         how JSON, which has no infinity, spells it.
     clone_steps
         Adam steps of the clone per batch; None means 8x ``steps`` (the authors' budget).
+    margin
+        ``kappa``: only base rejects with logit ``>= -kappa`` (base probability of repayment
+        ``>= sigmoid(-kappa)``) may be pseudo-labelled; None: every base reject (the paper).
     decide_with
         ``"clone"``: the clone decides the whole batch (Algorithm 1). ``"selected"``: the clone
         decides only the pseudo-labelled points and the base model the others (the authors' code).
@@ -53,7 +58,7 @@ class PLOT(Policy):
         labelled positives within ``R`` of it and ``t`` the number of applicants decided so far.
     tau, delta
         The margin and confidence of the theorem schedule.
-    hidden, lr, steps, batch_size, seed
+    hidden, lr, steps, batch_size, seed, weight_decay
         The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
@@ -77,6 +82,7 @@ class PLOT(Policy):
         radius: float | None = None,
         clone_steps: int | None = None,
         decide_with: str = "clone",
+        margin: float | None = None,
         weight_schedule: str = "constant",
         tau: float = 0.5,
         delta: float = 0.1,
@@ -85,6 +91,7 @@ class PLOT(Policy):
         steps: int = 100,
         batch_size: int = 32,
         seed: int = 0,
+        weight_decay: float = 0.0,
     ):
         if decide_with not in ("clone", "selected"):
             raise ValueError(f"decide_with must be 'clone' or 'selected', got {decide_with!r}")
@@ -96,12 +103,15 @@ class PLOT(Policy):
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
         if weight <= 0 or (radius is not None and radius <= 0):
             raise ValueError("weight and radius must be positive")
-        super().__init__(n_features, hidden, lr, steps, batch_size, seed)
+        if margin is not None and not (0 < margin < math.inf):
+            raise ValueError(f"margin must be a positive finite number or None, got {margin}")
+        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
         self.epsilon = epsilon
         self.weight = weight
         self.radius = radius
         self.clone_steps = clone_steps
         self.decide_with = decide_with
+        self.margin = margin
         self.weight_schedule = weight_schedule
         self.tau = tau
         self.delta = delta
@@ -110,9 +120,11 @@ class PLOT(Policy):
     def _decide(self, X: torch.Tensor) -> Decisions:
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide)
         base_logits = self._model.logits(X)
-        # 2. pseudo set: coin-selected base rejects
+        # 2. pseudo set: coin-selected base rejects (within the margin of the boundary)
         coin = torch.from_numpy(self._rng.random(len(X)) < self.epsilon)
         pseudo = coin & (base_logits < 0)
+        if self.margin is not None:
+            pseudo &= base_logits >= -self.margin
         if not pseudo.any():  # the clone of an empty pseudo set is the base model
             self._optimistic_model = self._model
             return Decisions.from_logits(base_logits, base_logits, pseudo)
