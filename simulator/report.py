@@ -21,8 +21,27 @@ def _mean_std(values: list[float | None]) -> str:
 
 
 def run_label(record: dict[str, Any]) -> str:
-    """The policy label, with the delay and order when they are not the paper's."""
+    """The policy label, with the start, delay and order when they are not the paper's.
+
+    An incumbent start names its history size and the incumbent's acceptance share, so runs of
+    one policy from a cold and from an incumbent start (or from two books) are never merged.
+    Records written before the start existed are cold starts.
+
+    Examples
+    --------
+    >>> run_label({"policy": "plot"})
+    'plot'
+    >>> run_label({"policy": "plot", "start": "incumbent", "history": 2000,
+    ...            "incumbent_accept": 0.3, "delay": "fixed:5"})
+    'plot @ incumbent N=2000 F=0.3 @ delay fixed:5'
+    """
     label = record["policy"]
+    if record.get("start", "cold") != "cold":
+        label += f" @ {record['start']}"
+        if "history" in record:
+            label += f" N={record['history']}"
+        if "incumbent_accept" in record:
+            label += f" F={record['incumbent_accept']:g}"
     if record.get("delay", "0") != "0":
         label += f" @ delay {record['delay']}"
     if record.get("order", "iid") != "iid":
@@ -39,30 +58,61 @@ def group_runs(records: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict
 
 
 def _ratio(runs: list[dict[str, Any]]) -> str:
-    """P(accept | pseudo-labelled, y=1) / P(accept | pseudo-labelled, y=0), pooled over seeds."""
-    pos = sum(r["pseudo_labelled_pos"] * (r["pseudo_accept_rate_pos"] or 0) for r in runs)
-    neg = sum(r["pseudo_labelled_neg"] * (r["pseudo_accept_rate_neg"] or 0) for r in runs)
-    n_pos = sum(r["pseudo_labelled_pos"] for r in runs)
-    n_neg = sum(r["pseudo_labelled_neg"] for r in runs)
+    """P(accept | pseudo-labelled, y=1) / P(accept | pseudo-labelled, y=0), pooled over seeds.
+
+    "-" where it is undefined: no pseudo-labelled point of one label, or none with y=0 accepted.
+
+    Examples
+    --------
+    >>> runs = [{"pseudo_labelled_pos": 10, "pseudo_accept_rate_pos": 0.6,
+    ...          "pseudo_labelled_neg": 10, "pseudo_accept_rate_neg": 0.2},
+    ...         {"pseudo_labelled_pos": 0, "pseudo_accept_rate_pos": None,
+    ...          "pseudo_labelled_neg": 10, "pseudo_accept_rate_neg": 0.4}]
+    >>> _ratio(runs)
+    '2.00'
+    >>> _ratio([{"pseudo_labelled_pos": 0, "pseudo_labelled_neg": 0}])
+    '-'
+    """
+    pos = sum(
+        r.get("pseudo_labelled_pos", 0) * (r.get("pseudo_accept_rate_pos") or 0) for r in runs
+    )
+    neg = sum(
+        r.get("pseudo_labelled_neg", 0) * (r.get("pseudo_accept_rate_neg") or 0) for r in runs
+    )
+    n_pos = sum(r.get("pseudo_labelled_pos", 0) for r in runs)
+    n_neg = sum(r.get("pseudo_labelled_neg", 0) for r in runs)
     if not (n_pos and n_neg and neg):
         return "-"
     return f"{(pos / n_pos) / (neg / n_neg):.2f}"
+
+
+def _mean_rate(values: list[float | None]) -> str:
+    """Mean ± std over the seeds where the rate is defined, as shares; "-" where none is."""
+    present = [v for v in values if v is not None]
+    if not present:
+        return "-"
+    return f"{np.mean(present):.3f} ± {np.std(present):.3f}"
 
 
 def summary_table(records: list[dict[str, Any]]) -> str:
     """Markdown table, mean ± std over seeds."""
     header = (
         "| data set | policy | seeds | regret R(T) | paper units | reward | accept rate "
-        "| pseudo-regret | pseudo acc. y=1 | pseudo acc. y=0 | ratio | wall s/run |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| accept rate, incumbent rejects | pseudo-regret | pseudo acc. y=1 | pseudo acc. y=0 "
+        "| ratio | wall s/run |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
     for (dataset, policy), runs in group_runs(records).items():
-        col = {key: [r[key] for r in runs] for key in runs[0]}
+        # records of older versions lack later fields: a missing field reads as undefined
+        col = {key: [r.get(key) for r in runs] for key in {k for r in runs for k in r}}
+        col.setdefault("accept_rate_incumbent_rejects", [None])
         rows.append(
             f"| {dataset} | {policy} | {len(runs)} | {_mean_std(col['regret'])} "
             f"| {_mean_std(col['regret_paper_units'])} | {_mean_std(col['reward'])} "
-            f"| {np.mean(col['accept_rate']):.3f} | {_mean_std(col['pseudo_regret'])} "
+            f"| {np.mean(col['accept_rate']):.3f} "
+            f"| {_mean_rate(col['accept_rate_incumbent_rejects'])} "
+            f"| {_mean_std(col['pseudo_regret'])} "
             f"| {_mean_std(col['pseudo_accept_rate_pos'])} "
             f"| {_mean_std(col['pseudo_accept_rate_neg'])} | {_ratio(runs)} "
             f"| {np.mean(col['wall_s']):.1f} |"
@@ -72,10 +122,11 @@ def summary_table(records: list[dict[str, Any]]) -> str:
 
 def best_of_grid(records: list[dict[str, Any]]) -> str:
     """Per data set and algorithm, the variant (e.g. NeuralUCB's nu) of lowest mean regret."""
-    best: dict[tuple[str, str, str, str], tuple[float, str]] = {}
+    best: dict[tuple[str, ...], tuple[float, str]] = {}
     for (dataset, label), runs in group_runs(records).items():
         first = runs[0]
-        key = (dataset, first["algorithm"], first.get("delay", "0"), first.get("order", "iid"))
+        # the algorithm within one start, delay and order (the label less the policy's name)
+        key = (dataset, first["algorithm"], run_label({**first, "policy": ""}))
         mean = float(np.mean([r["regret"] for r in runs]))
         if key not in best or mean < best[key][0]:
             best[key] = (mean, label)
@@ -98,7 +149,8 @@ def write_report(records: list[dict[str, Any]], out: Path, title: str, command: 
         "Regret is counted decision by decision against the full-data baseline; paper "
         "units = R(T) / (10 B). Mean ± std over seeds. Pseudo acc.: the share of PLOT's "
         "pseudo-labelled applicants that were lent to, by true label; ratio: y=1 over y=0, "
-        "pooled over seeds.",
+        "pooled over seeds. Accept rate, incumbent rejects: the share of the applicants the "
+        "incumbent scorecard would have rejected that the policy lent to. '-': undefined.",
         "",
     ]
     text += [summary_table(records), "Best variant per algorithm:", "", best_of_grid(records)]

@@ -28,7 +28,7 @@ class SummarizeArgs:
     """heading of summary.md"""
     same_as: str = ""
     """a results.jsonl to compare with: for each run found in both (same data set, policy, seed,
-    T, B, delay, order), print whether the two made identical regret curves"""
+    T, B, delay, order, start), print whether the two made identical regret curves"""
 
 
 def read_records(paths: str) -> list[dict[str, Any]]:
@@ -44,13 +44,18 @@ def read_records(paths: str) -> list[dict[str, Any]]:
 def compare(records: list[dict[str, Any]], others: list[dict[str, Any]]) -> str:
     """Markdown: per run present in both sets, are the regret curves identical?"""
     fields = ("dataset", "policy", "seed", "steps", "batch", "delay", "order")
-    by_key = {tuple(r[f] for f in fields): r for r in others}
+
+    def key(record: dict[str, Any]) -> tuple[Any, ...]:
+        # a record written before --start existed is a cold start
+        return (*(record[f] for f in fields), record.get("start", "cold"))
+
+    by_key = {key(r): r for r in others}
     lines = [
         "| data set | policy | seed | regret | other regret | identical curve |",
         "|---|---|---|---|---|---|",
     ]
     for record in records:
-        other = by_key.get(tuple(record[f] for f in fields))
+        other = by_key.get(key(record))
         if other is not None:
             same = record["regret_curve"] == other["regret_curve"]
             lines.append(
