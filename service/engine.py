@@ -269,6 +269,7 @@ class DecisionEngine:
                     deadline,
                     batch.frozen_schema,
                     now,
+                    decide_seconds=time.perf_counter() - started,
                 )
             except BaseException:
                 # The policy may have trained or learnt what is not stored: reload it.
