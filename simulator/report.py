@@ -105,7 +105,9 @@ def summary_table(records: list[dict[str, Any]]) -> str:
     rows = []
     for (dataset, policy), runs in group_runs(records).items():
         # records of older versions lack later fields: a missing field reads as undefined
-        col = {key: [r.get(key) for r in runs] for key in {k for r in runs for k in r}}
+        col: dict[str, list[Any]] = {
+            key: [r.get(key) for r in runs] for key in {k for r in runs for k in r}
+        }
         col.setdefault("accept_rate_incumbent_rejects", [None])
         rows.append(
             f"| {dataset} | {policy} | {len(runs)} | {_mean_std(col['regret'])} "
