@@ -50,6 +50,7 @@ import torch
 from service.db.migrate import upgrade_to_head
 from service.db.session import create_db_engine
 from service.db.store import Store
+from service.domain import PolicySpec
 from service.engine import DecisionEngine
 from service.policies import PLOT
 
@@ -157,7 +158,7 @@ def prepare_database(db_path: Path, synchronous: str, X: np.ndarray, y: np.ndarr
         upgrade_to_head(db)
         store = Store(db)
         record = DecisionEngine(store).create_policy(
-            name, "plot", dict(PLOT_PARAMS), features=N_FEATURES
+            PolicySpec(name, "plot", dict(PLOT_PARAMS), features=N_FEATURES)
         )
         store.bulk_insert_labelled(record.id, X, y)
     finally:

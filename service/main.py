@@ -56,18 +56,8 @@ def _start(app: FastAPI, settings: Settings) -> None:
     )
     default = parse_default_policy(settings)
     if default is not None and store.get_policy(default.name) is None:
-        schema = default.applicant_schema
         try:
-            engine.create_policy(
-                default.name,
-                default.algorithm,
-                default.params,
-                default.features,
-                schema.model_dump(exclude_none=True) if schema else None,
-                default.max_exploratory,
-                default.outcome_deadline_seconds,
-                default.deadline_action,
-            )
+            engine.create_policy(default.spec())
             log.info("created the default policy %r", default.name)
         except Conflict:  # another process created it first
             pass

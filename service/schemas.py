@@ -18,6 +18,7 @@ from pydantic import (
     model_validator,
 )
 
+from service.domain import DeadlineAction, PolicySpec
 from service.encoding import FiniteNumber
 from service.policies import POLICIES
 
@@ -147,6 +148,22 @@ class PolicyCreate(BaseModel):
         if self.deadline_action is not None and self.outcome_deadline_seconds is None:
             raise ValueError("'deadline_action' needs 'outcome_deadline_seconds'")
         return self
+
+    def spec(self) -> PolicySpec:
+        """The domain's specification of the policy this body asks for."""
+        schema = self.applicant_schema
+        return PolicySpec(
+            name=self.name,
+            algorithm=self.algorithm,
+            params=self.params,
+            features=self.features,
+            schema=schema.model_dump(exclude_none=True) if schema is not None else None,
+            max_exploratory=self.max_exploratory,
+            outcome_deadline_seconds=self.outcome_deadline_seconds,
+            deadline_action=None
+            if self.deadline_action is None
+            else DeadlineAction(self.deadline_action),
+        )
 
 
 class PolicyStatsOut(BaseModel):

@@ -6,7 +6,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from service.policies import Decisions, Policy, limit_exploration
+from service.policies import Decisions, Policy, PostProcessing, post_process
 
 
 class PolicyClient(Protocol):
@@ -26,15 +26,25 @@ class PolicyClient(Protocol):
 
 
 class LocalClient:
-    """A policy object in this process, used exactly as the server uses it."""
+    """A policy object in this process, used exactly as the server uses it.
+
+    Its decisions go through :func:`service.policies.post_process`, as the server's do.
+
+    Parameters
+    ----------
+    policy
+        The policy to decide and learn with.
+    max_exploratory
+        The exploration cap, as a server-side policy's ``max_exploratory`` option.
+    """
 
     def __init__(self, policy: Policy, max_exploratory: int | None = None):
         self.policy = policy
-        self.max_exploratory = max_exploratory
+        self.post = PostProcessing(max_exploratory=max_exploratory)
         self._next_id = 0
 
     def decide(self, X: np.ndarray) -> tuple[list[Any], Decisions]:
-        decisions = limit_exploration(self.policy.decide(X), self.max_exploratory)
+        decisions = post_process(self.policy.decide(X), self.post)
         ids = list(range(self._next_id, self._next_id + len(X)))
         self._next_id += len(X)
         return ids, decisions

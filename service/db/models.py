@@ -1,6 +1,6 @@
 """The schema, as SQLAlchemy 2.0 typed ORM models: policies, decisions, outcomes, checkpoints.
 
-``migrations/versions/`` (0001, then 0002, ...) makes exactly these tables; change both together.
+``migrations/versions/0001_initial.py`` creates exactly these tables; change both together.
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ from sqlalchemy import (
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
+from service.core.clock import utcnow
+
 
 class UTCDateTime(TypeDecorator[datetime]):
     """Aware UTC datetimes in Python, naive UTC in the database.
@@ -43,10 +45,6 @@ class UTCDateTime(TypeDecorator[datetime]):
 
     def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
         return None if value is None else value.replace(tzinfo=UTC)
-
-
-def utcnow() -> datetime:
-    return datetime.now(UTC)
 
 
 class Base(DeclarativeBase):
@@ -78,8 +76,6 @@ class DecisionRow(Base):
     __table_args__ = (
         # the outcome deadline's query: a policy's pending decisions, oldest first
         Index("ix_decisions_policy_state_created", "policy_id", "state", "created_at"),
-        # the dashboard's query: a policy's decisions grouped by decide batch (0002)
-        Index("ix_decisions_policy_created", "policy_id", "created_at"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -93,7 +89,8 @@ class DecisionRow(Base):
     model_version: Mapped[int] = mapped_column(Integer)
     applicant: Mapped[Any] = mapped_column(JSON, nullable=True)  # raw, as the client sent it
     features: Mapped[bytes] = mapped_column(LargeBinary)  # float32 little-endian, n_features
-    # "rejected" | "pending" (accepted, no outcome yet) | "resolved" | "expired" (deadline drop)
+    # a service.domain.DecisionState: rejected, pending (accepted, no outcome yet), resolved,
+    # expired (dropped at its deadline) or history (an imported loan)
     state: Mapped[str] = mapped_column(String(16))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime)
     expired_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
@@ -109,7 +106,7 @@ class OutcomeRow(Base):
     decision_id: Mapped[int] = mapped_column(ForeignKey("decisions.id"), unique=True)
     policy_id: Mapped[int] = mapped_column(ForeignKey("policies.id"))
     repaid: Mapped[bool] = mapped_column(Boolean)
-    source: Mapped[str] = mapped_column(String(16))  # "client" | "deadline" | "bulk"
+    source: Mapped[str] = mapped_column(String(16))  # a service.domain.OutcomeSource
     # Outcomes learnt by one policy.learn call share this tag, so a restart replays the calls
     # with the same grouping (the UCB policies' design sums depend on it at rounding level).
     learn_batch: Mapped[str] = mapped_column(String(32))
@@ -127,5 +124,3 @@ class CheckpointRow(Base):
     # The buffer rows whose effect the state includes: outcomes of the policy with id <= this.
     last_outcome_id: Mapped[int] = mapped_column(Integer)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime)
-    # The latency of the decide that wrote it, in seconds (0002; NULL before it).
-    decide_seconds: Mapped[float | None] = mapped_column(Float, nullable=True)

@@ -2,16 +2,15 @@
 
 The engine calls small methods that each run one transaction. Writers take SQLite's write lock at
 BEGIN (see :mod:`service.db.session`), readers read a WAL snapshot. Nothing here knows HTTP or
-the policies; errors that a client caused are raised as :mod:`service.core.errors`.
+the policies; errors that a client caused are raised as :mod:`service.core.errors`. The records
+it takes and returns are the domain's (:mod:`service.domain`, re-exported here by name).
 """
 
 from __future__ import annotations
 
-import itertools
 import uuid
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
-from datetime import datetime, timedelta
+from datetime import datetime
 from typing import Any
 
 import numpy as np
@@ -19,14 +18,52 @@ from sqlalchemy import Engine, case, func, insert, select, text, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.core.errors import Conflict, NotFound, Problem
-from service.db.models import CheckpointRow, DecisionRow, OutcomeRow, PolicyRow, utcnow
+from service.core.clock import utcnow
+from service.core.errors import Conflict, Problem
+from service.db.models import CheckpointRow, DecisionRow, OutcomeRow, PolicyRow
 from service.db.session import reader_sessions, writer_sessions
+from service.domain import (
+    Checkpoint,
+    DeadlineAction,
+    DeadlineResolution,
+    DecisionResult,
+    DecisionState,
+    HistoryLoan,
+    LabelledRows,
+    NewDecision,
+    OutcomeItem,
+    OutcomeSource,
+    OverdueDecisions,
+    PolicyRecord,
+    PolicySpec,
+    PolicyStats,
+    RecordedOutcomes,
+    StoredDecision,
+)
+from service.outcomes import classify_outcomes
+
+__all__ = [  # the domain records, still importable from here
+    "Checkpoint",
+    "DeadlineResolution",
+    "DecisionResult",
+    "HistoryLoan",
+    "LabelledRows",
+    "NewDecision",
+    "OutcomeItem",
+    "OverdueDecisions",
+    "PolicyRecord",
+    "PolicyStats",
+    "RecordedOutcomes",
+    "Store",
+    "features_from_bytes",
+    "features_to_bytes",
+    "new_id",
+]
 
 # Rows per IN (...) list: well under every backend's bound-parameter limit.
 _CHUNK = 500
 # The decision state and outcome source of an imported loan book's rows (record_history).
-HISTORY = "history"
+HISTORY = DecisionState.HISTORY
 
 
 def _chunks(items: Sequence[Any], size: int = _CHUNK) -> Iterator[Sequence[Any]]:
@@ -49,134 +86,19 @@ def features_from_bytes(blobs: Sequence[bytes], n_features: int) -> np.ndarray:
     return np.frombuffer(b"".join(blobs), dtype="<f4").reshape(len(blobs), n_features).copy()
 
 
-@dataclass(frozen=True)
-class PolicyRecord:
-    id: int
-    name: str
-    algorithm: str
-    params: dict[str, Any]
-    n_features: int
-    schema: dict[str, Any] | None
-    max_exploratory: int | None
-    outcome_deadline_seconds: float | None
-    deadline_action: str | None
-    created_at: datetime
-
-    @classmethod
-    def of(cls, row: PolicyRow) -> PolicyRecord:
-        return cls(
-            row.id,
-            row.name,
-            row.algorithm,
-            dict(row.params),
-            row.n_features,
-            row.applicant_schema,
-            row.max_exploratory,
-            row.outcome_deadline_seconds,
-            row.deadline_action,
-            row.created_at,
-        )
-
-
-@dataclass(frozen=True)
-class DecisionResult:
-    """One applicant's decision, as returned to the client."""
-
-    decision_id: str
-    accept: bool
-    p_base: float
-    p_decide: float
-    exploratory: bool
-    pseudo_labelled: bool
-    model_version: int
-
-
-@dataclass(frozen=True)
-class NewDecision:
-    """A decision to store: what the client is told, the applicant as sent, and as encoded."""
-
-    result: DecisionResult
-    applicant: Any
-    features: bytes
-
-
-@dataclass(frozen=True)
-class Checkpoint:
-    state: bytes
-    model_version: int
-    last_outcome_id: int
-
-
-@dataclass(frozen=True)
-class OverdueDecisions:
-    """Accepted decisions past the outcome deadline, oldest first."""
-
-    ids: list[int]
-    X: np.ndarray
-
-
-@dataclass(frozen=True)
-class DeadlineResolution:
-    """What to do with overdue decisions in the decide transaction."""
-
-    ids: list[int]
-    action: str  # "default": store repaid=false (source "deadline"); "drop": mark expired
-    learn_batch: str
-
-
-@dataclass(frozen=True)
-class LabelledRows:
-    """A policy's training buffer as stored: in outcome-id order."""
-
-    outcome_ids: np.ndarray
-    X: np.ndarray
-    y: np.ndarray
-    learn_batches: list[str]
-
-
-@dataclass(frozen=True)
-class OutcomeItem:
-    decision_id: str
-    repaid: bool
-
-
-@dataclass
-class RecordedOutcomes:
-    """The result of a feedback transaction."""
-
-    statuses: list[str]  # per item, in order: "recorded" | "duplicate"
-    # per policy id: the newly stored outcomes' features and labels, in outcome-id order
-    learnt: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
-    learn_batches: dict[int, str] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class HistoryLoan:
-    """One loan of an imported loan book: the applicant as sent (schema policies; None for a
-    vector applicant, which is its features), as encoded, and its outcome."""
-
-    applicant: Any
-    features: bytes
-    repaid: bool
-
-
-@dataclass(frozen=True)
-class PolicyStats:
-    decisions: int
-    accepted: int
-    exploratory: int
-    outcomes: int
-    repaid: int
-    defaulted: int
-    pending: int
-    expired: int
-    model_version: int
-    history: int = 0  # imported loans (POST .../history): in no other count
-    history_repaid: int = 0
-
-    @property
-    def reward(self) -> int:
-        return self.repaid - self.defaulted
+def _policy_record(row: PolicyRow) -> PolicyRecord:
+    return PolicyRecord(
+        row.id,
+        row.name,
+        row.algorithm,
+        dict(row.params),
+        row.n_features,
+        row.applicant_schema,
+        row.max_exploratory,
+        row.outcome_deadline_seconds,
+        None if row.deadline_action is None else DeadlineAction(row.deadline_action),
+        row.created_at,
+    )
 
 
 class Store:
@@ -199,27 +121,19 @@ class Store:
             session.execute(text("SELECT 1"))
 
     # -- policies --------------------------------------------------------------------------------
-    def create_policy(
-        self,
-        name: str,
-        algorithm: str,
-        params: dict[str, Any],
-        n_features: int,
-        schema: dict[str, Any] | None,
-        max_exploratory: int | None,
-        outcome_deadline_seconds: float | None,
-        deadline_action: str | None,
-    ) -> PolicyRecord:
-        """Insert a policy; a taken name raises :class:`Conflict` naming ``body.name``."""
+    def create_policy(self, spec: PolicySpec, n_features: int) -> PolicyRecord:
+        """Insert a policy of input width ``n_features`` (the engine has validated ``spec``); a
+        taken name raises :class:`Conflict` naming ``body.name``."""
+        name = spec.name
         row = PolicyRow(
             name=name,
-            algorithm=algorithm,
-            params=params,
+            algorithm=spec.algorithm,
+            params=spec.params,
             n_features=n_features,
-            applicant_schema=schema,
-            max_exploratory=max_exploratory,
-            outcome_deadline_seconds=outcome_deadline_seconds,
-            deadline_action=deadline_action,
+            applicant_schema=spec.schema,
+            max_exploratory=spec.max_exploratory,
+            outcome_deadline_seconds=spec.outcome_deadline_seconds,
+            deadline_action=spec.deadline_action,
             created_at=utcnow(),
         )
         try:
@@ -229,33 +143,34 @@ class Store:
                     raise _name_taken(name)
                 session.add(row)
                 session.flush()
-                return PolicyRecord.of(row)
+                return _policy_record(row)
         except IntegrityError:  # a racing creator on another backend: same answer
             raise _name_taken(name) from None
 
     def get_policy(self, name: str) -> PolicyRecord | None:
         with self._read() as session:
             row = session.scalar(select(PolicyRow).where(PolicyRow.name == name))
-            return None if row is None else PolicyRecord.of(row)
+            return None if row is None else _policy_record(row)
 
     def list_policies(self) -> list[PolicyRecord]:
         with self._read() as session:
             rows = session.scalars(select(PolicyRow).order_by(PolicyRow.id)).all()
-            return [PolicyRecord.of(row) for row in rows]
+            return [_policy_record(row) for row in rows]
 
     def policy_stats(self, policy_id: int) -> PolicyStats:
         """The policy's counts; imported history loans count only in ``history``."""
+        state = DecisionRow.state
         with self._read() as session:
             n, accepted, exploratory, pending, expired = session.execute(
                 select(
                     func.count(),
                     func.coalesce(func.sum(case((DecisionRow.accept, 1), else_=0)), 0),
                     func.coalesce(func.sum(case((DecisionRow.exploratory, 1), else_=0)), 0),
-                    func.coalesce(func.sum(case((DecisionRow.state == "pending", 1), else_=0)), 0),
-                    func.coalesce(func.sum(case((DecisionRow.state == "expired", 1), else_=0)), 0),
-                ).where(DecisionRow.policy_id == policy_id, DecisionRow.state != HISTORY)
+                    func.coalesce(func.sum(case((state == DecisionState.PENDING, 1), else_=0)), 0),
+                    func.coalesce(func.sum(case((state == DecisionState.EXPIRED, 1), else_=0)), 0),
+                ).where(DecisionRow.policy_id == policy_id, state != DecisionState.HISTORY)
             ).one()
-            is_history = OutcomeRow.source == HISTORY
+            is_history = OutcomeRow.source == OutcomeSource.HISTORY
             outcomes, repaid, history, history_repaid = session.execute(
                 select(
                     func.coalesce(func.sum(case((is_history, 0), else_=1)), 0),
@@ -320,7 +235,7 @@ class Store:
                 select(DecisionRow.id, DecisionRow.features)
                 .where(
                     DecisionRow.policy_id == policy_id,
-                    DecisionRow.state == "pending",
+                    DecisionRow.state == DecisionState.PENDING,
                     DecisionRow.created_at <= cutoff,
                 )
                 .order_by(DecisionRow.created_at, DecisionRow.id)
@@ -338,14 +253,12 @@ class Store:
         deadline: DeadlineResolution | None = None,
         frozen_schema: dict[str, Any] | None = None,
         now: datetime | None = None,
-        decide_seconds: float | None = None,
     ) -> None:
         """Store a decided batch in ONE transaction, committed on return.
 
         In it: the overdue decisions resolved first (their outcome ids come before the
         checkpoint's), the decisions, the policy's new checkpoint (replacing the old one, with the
-        last outcome id it includes, and ``decide_seconds``, the decide's latency so far, for the
-        dashboard), and the applicant statistics if they were just frozen.
+        last outcome id it includes), and the applicant statistics if they were just frozen.
         """
         now = now or utcnow()
         with self._write.begin() as session:
@@ -360,7 +273,9 @@ class Store:
                         **{k: v for k, v in vars(d.result).items() if k != "decision_id"},
                         "applicant": d.applicant,
                         "features": d.features,
-                        "state": "pending" if d.result.accept else "rejected",
+                        "state": DecisionState.PENDING
+                        if d.result.accept
+                        else DecisionState.REJECTED,
                         "created_at": now,
                     }
                     for d in decisions
@@ -381,7 +296,6 @@ class Store:
             checkpoint.model_version = model_version
             checkpoint.last_outcome_id = int(last_outcome_id or 0)
             checkpoint.created_at = now
-            checkpoint.decide_seconds = decide_seconds
             if frozen_schema is not None:
                 session.execute(
                     update(PolicyRow)
@@ -393,21 +307,22 @@ class Store:
     def _resolve_overdue(
         session: Session, policy_id: int, deadline: DeadlineResolution, now: datetime
     ) -> None:
-        state = "resolved" if deadline.action == "default" else "expired"
+        default = deadline.action == DeadlineAction.DEFAULT
+        state = DecisionState.RESOLVED if default else DecisionState.EXPIRED
         changed = 0
         for chunk in _chunks(deadline.ids):
             values: dict[str, Any] = {"state": state}
-            if deadline.action == "drop":
+            if not default:
                 values["expired_at"] = now
             result = session.execute(
                 update(DecisionRow)
-                .where(DecisionRow.id.in_(chunk), DecisionRow.state == "pending")
+                .where(DecisionRow.id.in_(chunk), DecisionRow.state == DecisionState.PENDING)
                 .values(**values)
             )
             changed += result.rowcount  # type: ignore[attr-defined]  # a CursorResult at run time
         if changed != len(deadline.ids):  # the engine's lock makes this impossible
             raise RuntimeError("overdue decisions changed under the policy lock")
-        if deadline.action == "default":
+        if default:
             session.execute(
                 insert(OutcomeRow),
                 [
@@ -415,7 +330,7 @@ class Store:
                         "decision_id": decision_id,
                         "policy_id": policy_id,
                         "repaid": False,
-                        "source": "deadline",
+                        "source": OutcomeSource.DEADLINE,
                         "learn_batch": deadline.learn_batch,
                         "received_at": now,
                     }
@@ -445,16 +360,18 @@ class Store:
         only_policy: int | None = None,
         now: datetime | None = None,
     ) -> RecordedOutcomes:
-        """Validate every item, then store the new outcomes, all in ONE transaction.
+        """Classify every item (:func:`service.outcomes.classify_outcomes`), then store the new
+        outcomes, all in ONE transaction.
 
         Refused whole (nothing stored) if any item is unknown (or, with ``only_policy``, belongs
         to another policy): :class:`NotFound`; or is a rejected decision, a decision dropped at
         its deadline, or contradicts a stored outcome or an earlier item: :class:`Conflict`.
-        ``n_features`` gives each involved policy's width (to decode the features).
+        ``n_features`` gives the width of each policy whose decisions may take outcomes (the
+        policies the engine holds); a new outcome of any other policy is a bug of the caller.
         """
         now = now or utcnow()
         with self._write.begin() as session:
-            known: dict[str, Any] = {}
+            known: dict[str, StoredDecision] = {}
             unique = list(dict.fromkeys(item.decision_id for item in items))
             for chunk in _chunks(unique):
                 for found in session.execute(
@@ -471,83 +388,23 @@ class Store:
                     .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
                     .where(DecisionRow.public_id.in_(chunk))
                 ):
-                    known[found.public_id] = found
-
-            missing: list[Problem] = []
-            conflicts: list[Problem] = []
-            statuses: list[str] = []
-            seen: dict[str, tuple[int, bool]] = {}  # public id -> (item index, repaid)
-            new: list[tuple[Any, bool]] = []
-            for i, item in enumerate(items):
-                loc = ("body", "outcomes", i, "decision_id")
-                row = known.get(item.decision_id)
-                if row is None or (only_policy is not None and row.policy_id != only_policy):
-                    where = "" if row is None else " in this policy"
-                    missing.append(Problem(loc, f"unknown decision_id{where}", "not_found"))
-                    statuses.append("")
-                    continue
-                if row.state == "rejected":
-                    conflicts.append(
-                        Problem(
-                            loc,
-                            "the applicant was rejected: a rejected decision takes no outcome",
-                            "rejected_decision",
-                        )
+                    known[found.public_id] = StoredDecision(
+                        found.id,
+                        found.policy_id,
+                        DecisionState(found.state),
+                        found.features,
+                        found.expired_at,
+                        found.repaid,
+                        None if found.source is None else OutcomeSource(found.source),
                     )
-                    statuses.append("")
-                elif row.state == "expired":
-                    conflicts.append(
-                        Problem(
-                            loc,
-                            "the outcome deadline passed at "
-                            f"{row.expired_at.isoformat()} and the decision "
-                            "was dropped: it takes no outcome",
-                            "expired",
-                        )
-                    )
-                    statuses.append("")
-                elif row.repaid is not None:
-                    if row.repaid == item.repaid:
-                        statuses.append("duplicate")
-                    else:
-                        why = (
-                            "counted as a default at its outcome deadline"
-                            if row.source == "deadline"
-                            else "already recorded"
-                        )
-                        conflicts.append(
-                            Problem(
-                                (*loc[:-1], "repaid"),
-                                f"outcome {why} as repaid={str(row.repaid).lower()}",
-                                "conflicting_outcome",
-                            )
-                        )
-                        statuses.append("")
-                elif item.decision_id in seen:
-                    first, repaid = seen[item.decision_id]
-                    if repaid == item.repaid:
-                        statuses.append("duplicate")
-                    else:
-                        conflicts.append(
-                            Problem(
-                                (*loc[:-1], "repaid"),
-                                f"contradicts item {first} of this request",
-                                "conflicting_outcome",
-                            )
-                        )
-                        statuses.append("")
-                else:
-                    seen[item.decision_id] = (i, item.repaid)
-                    new.append((row, item.repaid))
-                    statuses.append("recorded")
-            if missing:
-                raise NotFound(missing)
-            if conflicts:
-                raise Conflict(conflicts)
-
-            result = RecordedOutcomes(statuses)
+            classified = classify_outcomes(items, known, only_policy)
+            new = classified.new
+            result = RecordedOutcomes(classified.statuses)
             if not new:
                 return result
+            if any(row.policy_id not in n_features for row, _ in new):
+                # rolled back: a decision of a policy the engine does not hold takes no outcome
+                raise RuntimeError("an outcome for a policy that is not held")
             batches = {row.policy_id: new_id() for row, _ in new}
             session.execute(
                 insert(OutcomeRow),
@@ -556,7 +413,7 @@ class Store:
                         "decision_id": row.id,
                         "policy_id": row.policy_id,
                         "repaid": repaid,
-                        "source": "client",
+                        "source": OutcomeSource.CLIENT,
                         "learn_batch": batches[row.policy_id],
                         "received_at": now,
                     }
@@ -566,22 +423,23 @@ class Store:
             ids = [row.id for row, _ in new]
             for chunk in _chunks(ids):
                 session.execute(
-                    update(DecisionRow).where(DecisionRow.id.in_(chunk)).values(state="resolved")
+                    update(DecisionRow)
+                    .where(DecisionRow.id.in_(chunk))
+                    .values(state=DecisionState.RESOLVED)
                 )
-        for policy_id, batch in batches.items():
+        for policy_id in batches:
             mine = [(row, repaid) for row, repaid in new if row.policy_id == policy_id]
             X = features_from_bytes([row.features for row, _ in mine], n_features[policy_id])
             y = np.array([repaid for _, repaid in mine], dtype=np.float32)
             result.learnt[policy_id] = (X, y)
-            result.learn_batches[policy_id] = batch
         return result
 
     def bulk_insert_labelled(self, policy_id: int, X: np.ndarray, y: np.ndarray) -> str:
-        """Store labelled rows as accepted decisions with outcomes (source "bulk"), in one
+        """Store labelled rows as accepted decisions with outcomes (source bulk), in one
         transaction; for benchmarks. Returns their learn-batch tag.
 
-        A running engine does not see them: load before the server touches the policy, or use
-        :meth:`service.engine.DecisionEngine.bulk_load_labelled`, which also learns them.
+        A running engine does not see them: load them before a server touches the policy (it
+        then rebuilds its buffer from them, as after a restart).
         """
         X = np.ascontiguousarray(X, dtype="<f4")
         y = np.asarray(y).reshape(-1)
@@ -593,7 +451,15 @@ class Store:
             for row, label in zip(X, y.tolist(), strict=True)
         ]
         with self._write.begin() as session:
-            self._insert_labelled(session, policy_id, loans, "resolved", "bulk", batch, utcnow())
+            self._insert_labelled(
+                session,
+                policy_id,
+                loans,
+                DecisionState.RESOLVED,
+                OutcomeSource.BULK,
+                batch,
+                utcnow(),
+            )
         return batch
 
     def record_history(
@@ -614,7 +480,15 @@ class Store:
         """
         batch, now = new_id(), now or utcnow()
         with self._write.begin() as session:
-            self._insert_labelled(session, policy_id, loans, HISTORY, HISTORY, batch, now)
+            self._insert_labelled(
+                session,
+                policy_id,
+                loans,
+                DecisionState.HISTORY,
+                OutcomeSource.HISTORY,
+                batch,
+                now,
+            )
             if frozen_schema is not None:
                 session.execute(
                     update(PolicyRow)
@@ -628,8 +502,8 @@ class Store:
         session: Session,
         policy_id: int,
         loans: Sequence[HistoryLoan],
-        state: str,
-        source: str,
+        state: DecisionState,
+        source: OutcomeSource,
         batch: str,
         now: datetime,
     ) -> None:
@@ -679,7 +553,9 @@ class Store:
                 select(DecisionRow, PolicyRow.name, PolicyRow.n_features, OutcomeRow)
                 .join(PolicyRow, PolicyRow.id == DecisionRow.policy_id)
                 .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
-                .where(DecisionRow.public_id == public_id, DecisionRow.state != HISTORY)
+                .where(
+                    DecisionRow.public_id == public_id, DecisionRow.state != DecisionState.HISTORY
+                )
             ).first()
         if found is None:
             return None
@@ -709,181 +585,8 @@ class Store:
             },
         }
 
-    def counts(self) -> dict[str, int]:
-        """Rows per table (diagnostics and tests)."""
-        with self._read() as session:
-            return {
-                table: session.scalar(select(func.count()).select_from(model)) or 0
-                for table, model in (
-                    ("policies", PolicyRow),
-                    ("decisions", DecisionRow),
-                    ("outcomes", OutcomeRow),
-                    ("checkpoints", CheckpointRow),
-                )
-            }
-
-    # -- dashboard (read only) -------------------------------------------------------------------
-    def batch_series(self, policy_id: int, points: int) -> BatchSeries:
-        """The policy's decide batches, aggregated in the database into at most ``points``
-        buckets of consecutive batches (equal sizes, give or take one), oldest first.
-
-        A decide batch is the decisions one decide request stored: they share their
-        ``created_at`` (:meth:`record_decisions`). Imported history loans are left out (they are
-        not decisions); bulk-loaded rows form one batch. Per bucket: the decisions, accepts,
-        exploratory accepts, pseudo-labels and pseudo-labelled accepts, the states of its
-        accepted decisions (outcome received, pending, expired), the outcomes received for its
-        decisions (repaid, defaulted) and the highest model version.
-        """
-        if points < 1:
-            raise ValueError("points must be >= 1")
-        accept = DecisionRow.accept
-        ones = lambda condition: func.coalesce(func.sum(case((condition, 1), else_=0)), 0)  # noqa: E731
-        per_batch = (
-            select(
-                DecisionRow.created_at.label("at"),
-                func.count().label("n"),
-                ones(accept).label("accepted"),
-                ones(DecisionRow.exploratory).label("exploratory"),
-                ones(DecisionRow.pseudo_labelled).label("pseudo"),
-                ones(DecisionRow.pseudo_labelled & accept).label("pseudo_accepted"),
-                ones(DecisionRow.state == "resolved").label("resolved"),
-                ones(DecisionRow.state == "pending").label("pending"),
-                ones(DecisionRow.state == "expired").label("expired"),
-                ones(OutcomeRow.repaid.is_(True)).label("repaid"),
-                ones(OutcomeRow.repaid.is_(False)).label("defaulted"),
-                func.max(DecisionRow.model_version).label("version"),
-            )
-            .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
-            .where(DecisionRow.policy_id == policy_id, DecisionRow.state != HISTORY)
-            .group_by(DecisionRow.created_at)
-            .subquery()
-        )
-        numbered = select(
-            per_batch,
-            (func.row_number().over(order_by=per_batch.c.at) - 1).label("i"),
-            func.count().over().label("total"),
-        ).subquery()
-        c = numbered.c
-        bucket = ((c.i * points) // c.total).label("bucket")
-        query = (
-            select(
-                func.min(c.i) + 1,
-                func.max(c.i) + 1,
-                func.max(c.at),
-                func.sum(c.n),
-                func.sum(c.accepted),
-                func.sum(c.exploratory),
-                func.sum(c.pseudo),
-                func.sum(c.pseudo_accepted),
-                func.sum(c.resolved),
-                func.sum(c.pending),
-                func.sum(c.expired),
-                func.sum(c.repaid),
-                func.sum(c.defaulted),
-                func.max(c.version),
-                func.max(c.total),
-            )
-            .group_by(bucket)
-            .order_by(bucket)
-        )
-        with self._read() as session:
-            rows = session.execute(query).all()
-        total = int(rows[0][-1]) if rows else 0
-        buckets = []
-        for row in rows:
-            first, last, last_at, *counts = row[:-1]
-            decisions, accepted, exploratory, pseudo, pseudo_accepted, *rest = map(int, counts)
-            resolved, pending, expired, repaid, defaulted, version = rest
-            buckets.append(
-                BatchBucket(
-                    int(first),
-                    int(last),
-                    last_at,
-                    decisions,
-                    accepted,
-                    exploratory,
-                    pseudo,
-                    pseudo_accepted,
-                    resolved,
-                    pending,
-                    expired,
-                    repaid,
-                    defaulted,
-                    version,
-                )
-            )
-        return BatchSeries(batches=total, buckets=buckets)
-
-    def pending_by_age(
-        self, policy_id: int, edges_seconds: Sequence[float], now: datetime | None = None
-    ) -> list[int]:
-        """How many accepted decisions await their outcome, by age: ``len(edges) + 1`` counts,
-        younger than ``edges[0]``, between consecutive edges (ascending), older than the last."""
-        now = now or utcnow()
-        cutoffs = [now - timedelta(seconds=edge) for edge in edges_seconds]
-        created = DecisionRow.created_at
-        columns = [func.coalesce(func.sum(case((created > cutoffs[0], 1), else_=0)), 0)]
-        for younger, older in itertools.pairwise(cutoffs):
-            in_band = (created <= younger) & (created > older)
-            columns.append(func.coalesce(func.sum(case((in_band, 1), else_=0)), 0))
-        columns.append(func.coalesce(func.sum(case((created <= cutoffs[-1], 1), else_=0)), 0))
-        with self._read() as session:
-            counts = session.execute(
-                select(*columns).where(
-                    DecisionRow.policy_id == policy_id, DecisionRow.state == "pending"
-                )
-            ).one()
-        return [int(n) for n in counts]
-
-    def last_decide(self, policy_id: int) -> LastDecide | None:
-        """When the policy last decided, with which model version, and how long it took."""
-        with self._read() as session:
-            row = session.execute(
-                select(
-                    CheckpointRow.created_at,
-                    CheckpointRow.model_version,
-                    CheckpointRow.decide_seconds,
-                ).where(CheckpointRow.policy_id == policy_id)
-            ).first()
-        return None if row is None else LastDecide(row[0], int(row[1]), row[2])
-
 
 def _name_taken(name: str) -> Conflict:
     return Conflict(
         Problem(("body", "name"), f"a policy named {name!r} already exists", "already_exists")
     )
-
-
-@dataclass(frozen=True)
-class BatchBucket:
-    """Consecutive decide batches ``first``..``last`` (1-based) of a policy, summed."""
-
-    first: int
-    last: int
-    last_at: datetime
-    decisions: int
-    accepted: int
-    exploratory: int
-    pseudo_labelled: int
-    pseudo_accepted: int
-    resolved: int  # accepted decisions of these batches whose outcome was received
-    pending: int
-    expired: int
-    repaid: int  # outcomes received for these batches' decisions
-    defaulted: int
-    model_version: int  # the highest among these batches
-
-
-@dataclass(frozen=True)
-class BatchSeries:
-    """A policy's decide batches (how many in all) and their buckets, oldest first."""
-
-    batches: int
-    buckets: list[BatchBucket]
-
-
-@dataclass(frozen=True)
-class LastDecide:
-    at: datetime
-    model_version: int
-    seconds: float | None  # None for a checkpoint older than migration 0002

@@ -13,7 +13,13 @@ from __future__ import annotations
 import inspect
 from typing import Any
 
-from service.policies.base import Decisions, Policy, limit_exploration
+from service.policies.base import (
+    Decisions,
+    Policy,
+    PostProcessing,
+    limit_exploration,
+    post_process,
+)
 from service.policies.egreedy import EpsilonGreedy
 from service.policies.greedy import Greedy
 from service.policies.neural_linucb import NeuralLinUCB
@@ -62,7 +68,9 @@ __all__ = [
     "POLICIES",
     "Decisions",
     "Policy",
+    "PostProcessing",
     "hyper_parameter_names",
     "limit_exploration",
     "make_policy",
+    "post_process",
 ]

@@ -89,6 +89,39 @@ def limit_exploration(decisions: Decisions, max_exploratory: int | None) -> Deci
     )
 
 
+@dataclass(frozen=True)
+class PostProcessing:
+    """What a lender applies to a policy's decisions before acting on them.
+
+    The server (from the policy's stored options) and the simulator's in-process client (from
+    its flags) both go through :func:`post_process` with one of these, so a replay over HTTP and
+    an in-process run cannot apply different steps. A new step is a field here and a line in
+    :func:`post_process`.
+
+    Attributes
+    ----------
+    max_exploratory
+        At most this many exploratory accepts per batch (:func:`limit_exploration`); None: no
+        cap.
+    """
+
+    max_exploratory: int | None = None
+
+
+def post_process(decisions: Decisions, config: PostProcessing) -> Decisions:
+    """The decisions a lender acts on: ``decisions`` after every step ``config`` asks for.
+
+    Examples
+    --------
+    >>> decisions = Decisions.accept_all(3)
+    >>> post_process(decisions, PostProcessing(max_exploratory=1)).accept.tolist()
+    [True, False, False]
+    >>> post_process(decisions, PostProcessing()) is decisions
+    True
+    """
+    return limit_exploration(decisions, config.max_exploratory)
+
+
 class Policy(ABC):
     """Base class: a base MLP trained on the labelled buffer, then ``_decide`` on top of it.
 
@@ -185,10 +218,6 @@ class Policy(ABC):
     def model_version(self) -> int:
         """How many times the base model has been trained."""
         return self._version
-
-    @property
-    def n_labelled(self) -> int:
-        return self._buffer.n
 
     def predict_proba(self, X: np.ndarray | torch.Tensor) -> np.ndarray:
         """The base model's probability of repayment for each row."""

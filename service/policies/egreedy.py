@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import torch
 
@@ -74,8 +75,9 @@ class EpsilonGreedy(Policy):
     def _decide(self, X: torch.Tensor) -> Decisions:
         logits = self._model.logits(X)
         coin = torch.from_numpy(self._rng.random(len(X)) < self.epsilon(self._n_batches))
-        decisions = Decisions.from_logits(logits, logits)
-        explore = coin.numpy() & ~decisions.accept
-        decisions.accept[explore] = True
-        decisions.exploratory[explore] = True
-        return decisions
+        greedy = Decisions.from_logits(logits, logits)
+        explore = coin.numpy() & ~greedy.accept
+        # Decisions is frozen: the coin's accepts make a new one, the greedy one is left as is
+        return replace(
+            greedy, accept=greedy.accept | explore, exploratory=greedy.exploratory | explore
+        )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import Response
 
-from service.db.store import DecisionResult, PolicyRecord, PolicyStats
+from service.domain import DecisionResult, PolicyRecord, PolicyStats
 from service.schemas import (
     DecideResponse,
     DecisionOut,

@@ -7,7 +7,7 @@ from fastapi import APIRouter
 from service.api.deps import Authorized, EngineDep, SettingsDep
 from service.api.routes.common import errors
 from service.api.routes.decisions import default_policy_name
-from service.db.store import OutcomeItem
+from service.domain import FeedbackStatus, OutcomeItem
 from service.schemas import FeedbackRequest, FeedbackResponse, FeedbackResult
 
 router = APIRouter(tags=["feedback"], dependencies=Authorized, responses=errors(401))
@@ -17,7 +17,7 @@ def outcome_items(body: FeedbackRequest) -> list[OutcomeItem]:
     return [OutcomeItem(o.decision_id, o.repaid) for o in body.outcomes]
 
 
-def feedback_response(body: FeedbackRequest, statuses: list[str]) -> FeedbackResponse:
+def feedback_response(body: FeedbackRequest, statuses: list[FeedbackStatus]) -> FeedbackResponse:
     return FeedbackResponse(
         results=[
             FeedbackResult(decision_id=o.decision_id, status=s)

@@ -31,17 +31,7 @@ router = APIRouter(
 )
 def create_policy(body: PolicyCreate, engine: EngineDep) -> PolicyOut:
     """Create a named policy. The same name again: 409."""
-    schema = body.applicant_schema.model_dump(exclude_none=True) if body.applicant_schema else None
-    record = engine.create_policy(
-        body.name,
-        body.algorithm,
-        body.params,
-        body.features,
-        schema,
-        body.max_exploratory,
-        body.outcome_deadline_seconds,
-        body.deadline_action,
-    )
+    record = engine.create_policy(body.spec())
     return policy_out(record, engine.stats(record.id))
 
 

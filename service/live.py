@@ -1,0 +1,247 @@
+"""The live policies: the cache of policies in memory, their locks, and their checkpoints.
+
+Invariant: a live policy's in-memory state never runs ahead of the database. The use cases
+(:mod:`service.engine`) commit first and only then keep what they changed; if anything fails
+half-way they :meth:`LivePolicies.evict` the policy, and the next request reloads it from what is
+stored (:meth:`LivePolicies.get`).
+
+The locks:
+
+- ``LivePolicy.lock``, one per live policy: every request on the policy holds it, so decide,
+  feedback and history on one policy are serialised (a training step never interleaves with an
+  update). Feedback holds the locks of all the policies it touches (:meth:`LivePolicies.hold_many`,
+  in policy-id order: no deadlock) across insert, commit and learn, so rows enter a policy's
+  buffer in outcome-id order, the order a restart replays them in.
+- one loading lock per policy name: at most one thread loads a policy; loading one policy does not
+  hold up requests on the others.
+- the cache lock: guards the two dictionaries (live policies by name, loading locks by name) and
+  nothing else; it is never held while loading, training or touching the database.
+
+A thread that waited on the lock of a policy that was evicted meanwhile (``valid`` False) lets it
+go and takes the reloaded one.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from service.core.errors import NotFound, Problem, ServiceError, Unavailable
+from service.db.store import Store
+from service.domain import PolicyRecord
+from service.encoding import ApplicantEncoder
+from service.metrics import ServiceMetrics
+from service.policies import Policy, PostProcessing, make_policy
+
+log = logging.getLogger("service.engine")
+
+
+@dataclass
+class LivePolicy:
+    """A policy in memory: the model, its encoder, its lock and a few live counters."""
+
+    record: PolicyRecord
+    policy: Policy
+    encoder: ApplicantEncoder
+    lock: threading.Lock
+    pending: int
+    valid: bool = True  # False once evicted: a thread that waited on the lock must reload
+
+    @property
+    def post_processing(self) -> PostProcessing:
+        """What the lender applies to this policy's decisions (its stored options)."""
+        return PostProcessing(max_exploratory=self.record.max_exploratory)
+
+    def freeze_schema(self, schema: dict[str, Any] | None) -> None:
+        """Adopt the applicant statistics just frozen (and stored) by a first batch."""
+        if schema is not None:
+            self.record = replace(self.record, schema=schema)
+            self.encoder = ApplicantEncoder(self.record.n_features, schema)
+
+
+def serialise_state(policy: Policy) -> bytes:
+    """The policy's ``state_dict`` as a checkpoint blob (``torch.save``)."""
+    buffer = io.BytesIO()
+    torch.save(policy.state_dict(), buffer)
+    return buffer.getvalue()
+
+
+def deserialise_state(blob: bytes) -> dict[str, Any]:
+    """A checkpoint blob back into a ``state_dict`` (tensors and plain data only)."""
+    return torch.load(io.BytesIO(blob), weights_only=True)
+
+
+def no_policy(name: str) -> NotFound:
+    return NotFound(Problem(("path", "name"), f"no policy named {name!r}", "not_found"))
+
+
+class LivePolicies:
+    """The policies in memory, loaded from the store on first use.
+
+    Parameters
+    ----------
+    store
+        Where policies, checkpoints and buffers are read from.
+    metrics
+        Where to report each loaded policy's pending count (optional).
+    """
+
+    def __init__(self, store: Store, metrics: ServiceMetrics | None = None):
+        self.store = store
+        self.metrics = metrics
+        self._live: dict[str, LivePolicy] = {}
+        self._loading: dict[str, threading.Lock] = {}
+        self._cache_lock = threading.Lock()
+        self._names: dict[int, str] = {}
+
+    def get(self, name: str) -> LivePolicy:
+        """The live policy named ``name``, loaded if need be (one loader per policy).
+
+        Raises :class:`NotFound` for an unknown name (which leaves nothing behind) and
+        :class:`Unavailable` when its stored state cannot be read.
+        """
+        with self._cache_lock:
+            live = self._live.get(name)
+            if live is not None:
+                return live
+            known = name in self._loading
+        if not known and self.store.get_policy(name) is None:
+            raise no_policy(name)
+        with self._cache_lock:
+            loading = self._loading.setdefault(name, threading.Lock())
+        with loading:
+            with self._cache_lock:
+                live = self._live.get(name)
+            if live is not None:
+                return live
+            try:
+                live = self._load(name)
+            except ServiceError:
+                raise
+            except Exception as error:  # a stored state that cannot be read: not this request's
+                log.exception("policy %s cannot be loaded", name)
+                raise Unavailable(
+                    Problem(
+                        ("path", "name"),
+                        f"policy {name!r} cannot be loaded: {error}",
+                        "policy_unavailable",
+                    )
+                ) from error
+            with self._cache_lock:
+                self._live[name] = live
+            return live
+
+    def name_of(self, policy_id: int) -> str:
+        """The name of the policy with id ``policy_id`` (it must exist)."""
+        if policy_id not in self._names:
+            self._names.update({r.id: r.name for r in self.store.list_policies()})
+        return self._names[policy_id]
+
+    def evict(self, live: LivePolicy) -> None:
+        """Drop ``live`` from memory: its next request reloads it from the database."""
+        live.valid = False
+        with self._cache_lock:
+            if self._live.get(live.record.name) is live:
+                del self._live[live.record.name]
+        log.warning("dropped policy %s from memory: it reloads from the database", live.record.name)
+
+    @contextmanager
+    def evicting_on_failure(self, *lives: LivePolicy) -> Iterator[None]:
+        """Evict ``lives`` if the block raises: they may have trained or learnt what is not
+        stored. A :class:`ServiceError` raised before anything changed should be raised
+        outside such a block."""
+        try:
+            yield
+        except BaseException:
+            for live in lives:
+                self.evict(live)
+            raise
+
+    @contextmanager
+    def hold(self, name: str) -> Iterator[LivePolicy]:
+        """The live policy, its lock held for the block."""
+        while True:
+            live = self.get(name)
+            live.lock.acquire()
+            if live.valid:
+                break
+            live.lock.release()  # evicted while we waited: take the reloaded one
+        try:
+            yield live
+        finally:
+            live.lock.release()
+
+    @contextmanager
+    def hold_many(self, names: Sequence[str]) -> Iterator[list[LivePolicy]]:
+        """Several policies' locks, taken in the given (policy-id) order, held for the block."""
+        while True:
+            held: list[LivePolicy] = []
+            for name in names:
+                live = self.get(name)
+                live.lock.acquire()
+                held.append(live)
+            if all(live.valid for live in held):
+                break
+            for live in reversed(held):
+                live.lock.release()
+        try:
+            yield held
+        finally:
+            for live in reversed(held):
+                live.lock.release()
+
+    def _load(self, name: str) -> LivePolicy:
+        """Rebuild a policy from the store: its checkpoint, then its buffer.
+
+        Outcomes up to the checkpoint's last outcome id are already in its state: they go back
+        into the buffer only (``restore_labelled``). Later ones are learnt (``learn``) in their
+        outcome-id order, grouped as they were first learnt, which gives exactly the state of a
+        process that never stopped.
+        """
+        record = self.store.get_policy(name)
+        if record is None:
+            raise no_policy(name)
+        started = time.perf_counter()
+        policy = make_policy(record.algorithm, record.n_features, **record.params)
+        checkpoint = self.store.latest_checkpoint(record.id)
+        rows = self.store.labelled_rows(record.id, record.n_features)
+        restored = 0
+        if checkpoint is not None:
+            policy.load_state_dict(deserialise_state(checkpoint.state))
+            restored = int(np.searchsorted(rows.outcome_ids, checkpoint.last_outcome_id, "right"))
+            if restored:
+                policy.restore_labelled(rows.X[:restored], rows.y[:restored])
+        start = restored
+        for end in range(restored + 1, len(rows.y) + 1):
+            if end == len(rows.y) or rows.learn_batches[end] != rows.learn_batches[start]:
+                policy.learn(rows.X[start:end], rows.y[start:end])
+                start = end
+        stats = self.store.policy_stats(record.id)
+        self._names[record.id] = record.name
+        if self.metrics:
+            self.metrics.set_pending(name, stats.pending)
+        log.info(
+            "loaded policy %s: model version %d, %d labelled rows (%d after the checkpoint) "
+            "in %.0f ms",
+            name,
+            policy.model_version,
+            len(rows.y),
+            len(rows.y) - restored,
+            1000 * (time.perf_counter() - started),
+        )
+        return LivePolicy(
+            record,
+            policy,
+            ApplicantEncoder(record.n_features, record.schema),
+            threading.Lock(),
+            stats.pending,
+        )
