@@ -142,6 +142,7 @@ class DecisionEngine:
                     deadline,
                     batch.frozen_schema,
                     now,
+                    decide_seconds=time.perf_counter() - started,
                 )
             live.freeze_schema(batch.frozen_schema)
             accepted = int(decisions.accept.sum())

@@ -1,6 +1,6 @@
 """The schema, as SQLAlchemy 2.0 typed ORM models: policies, decisions, outcomes, checkpoints.
 
-``migrations/versions/0001_initial.py`` creates exactly these tables; change both together.
+``migrations/versions/`` (0001, then 0002, ...) makes exactly these tables; change both together.
 """
 
 from __future__ import annotations
@@ -76,6 +76,8 @@ class DecisionRow(Base):
     __table_args__ = (
         # the outcome deadline's query: a policy's pending decisions, oldest first
         Index("ix_decisions_policy_state_created", "policy_id", "state", "created_at"),
+        # the dashboard's query: a policy's decisions grouped by decide batch (0002)
+        Index("ix_decisions_policy_created", "policy_id", "created_at"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -124,3 +126,5 @@ class CheckpointRow(Base):
     # The buffer rows whose effect the state includes: outcomes of the policy with id <= this.
     last_outcome_id: Mapped[int] = mapped_column(Integer)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime)
+    # The latency of the decide that wrote it, in seconds (0002; NULL before it).
+    decide_seconds: Mapped[float | None] = mapped_column(Float, nullable=True)

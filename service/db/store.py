@@ -8,9 +8,11 @@ it takes and returns are the domain's (:mod:`service.domain`, re-exported here b
 
 from __future__ import annotations
 
+import itertools
 import uuid
 from collections.abc import Iterator, Sequence
-from datetime import datetime
+from dataclasses import dataclass
+from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
@@ -253,12 +255,14 @@ class Store:
         deadline: DeadlineResolution | None = None,
         frozen_schema: dict[str, Any] | None = None,
         now: datetime | None = None,
+        decide_seconds: float | None = None,
     ) -> None:
         """Store a decided batch in ONE transaction, committed on return.
 
         In it: the overdue decisions resolved first (their outcome ids come before the
         checkpoint's), the decisions, the policy's new checkpoint (replacing the old one, with the
-        last outcome id it includes), and the applicant statistics if they were just frozen.
+        last outcome id it includes, and ``decide_seconds``, the decide's latency so far, for the
+        dashboard), and the applicant statistics if they were just frozen.
         """
         now = now or utcnow()
         with self._write.begin() as session:
@@ -296,6 +300,7 @@ class Store:
             checkpoint.model_version = model_version
             checkpoint.last_outcome_id = int(last_outcome_id or 0)
             checkpoint.created_at = now
+            checkpoint.decide_seconds = decide_seconds
             if frozen_schema is not None:
                 session.execute(
                     update(PolicyRow)
@@ -585,8 +590,168 @@ class Store:
             },
         }
 
+    # -- dashboard (read only) -------------------------------------------------------------------
+    def batch_series(self, policy_id: int, points: int) -> BatchSeries:
+        """The policy's decide batches, aggregated in the database into at most ``points``
+        buckets of consecutive batches (equal sizes, give or take one), oldest first.
+
+        A decide batch is the decisions one decide request stored: they share their
+        ``created_at`` (:meth:`record_decisions`). Imported history loans are left out (they are
+        not decisions); bulk-loaded rows form one batch. Per bucket: the decisions, accepts,
+        exploratory accepts, pseudo-labels and pseudo-labelled accepts, the states of its
+        accepted decisions (outcome received, pending, expired), the outcomes received for its
+        decisions (repaid, defaulted) and the highest model version.
+        """
+        if points < 1:
+            raise ValueError("points must be >= 1")
+        accept = DecisionRow.accept
+        ones = lambda condition: func.coalesce(func.sum(case((condition, 1), else_=0)), 0)  # noqa: E731
+        per_batch = (
+            select(
+                DecisionRow.created_at.label("at"),
+                func.count().label("n"),
+                ones(accept).label("accepted"),
+                ones(DecisionRow.exploratory).label("exploratory"),
+                ones(DecisionRow.pseudo_labelled).label("pseudo"),
+                ones(DecisionRow.pseudo_labelled & accept).label("pseudo_accepted"),
+                ones(DecisionRow.state == "resolved").label("resolved"),
+                ones(DecisionRow.state == "pending").label("pending"),
+                ones(DecisionRow.state == "expired").label("expired"),
+                ones(OutcomeRow.repaid.is_(True)).label("repaid"),
+                ones(OutcomeRow.repaid.is_(False)).label("defaulted"),
+                func.max(DecisionRow.model_version).label("version"),
+            )
+            .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
+            .where(DecisionRow.policy_id == policy_id, DecisionRow.state != HISTORY)
+            .group_by(DecisionRow.created_at)
+            .subquery()
+        )
+        numbered = select(
+            per_batch,
+            (func.row_number().over(order_by=per_batch.c.at) - 1).label("i"),
+            func.count().over().label("total"),
+        ).subquery()
+        c = numbered.c
+        bucket = ((c.i * points) // c.total).label("bucket")
+        query = (
+            select(
+                func.min(c.i) + 1,
+                func.max(c.i) + 1,
+                func.max(c.at),
+                func.sum(c.n),
+                func.sum(c.accepted),
+                func.sum(c.exploratory),
+                func.sum(c.pseudo),
+                func.sum(c.pseudo_accepted),
+                func.sum(c.resolved),
+                func.sum(c.pending),
+                func.sum(c.expired),
+                func.sum(c.repaid),
+                func.sum(c.defaulted),
+                func.max(c.version),
+                func.max(c.total),
+            )
+            .group_by(bucket)
+            .order_by(bucket)
+        )
+        with self._read() as session:
+            rows = session.execute(query).all()
+        total = int(rows[0][-1]) if rows else 0
+        buckets = []
+        for row in rows:
+            first, last, last_at, *counts = row[:-1]
+            decisions, accepted, exploratory, pseudo, pseudo_accepted, *rest = map(int, counts)
+            resolved, pending, expired, repaid, defaulted, version = rest
+            buckets.append(
+                BatchBucket(
+                    int(first),
+                    int(last),
+                    last_at,
+                    decisions,
+                    accepted,
+                    exploratory,
+                    pseudo,
+                    pseudo_accepted,
+                    resolved,
+                    pending,
+                    expired,
+                    repaid,
+                    defaulted,
+                    version,
+                )
+            )
+        return BatchSeries(batches=total, buckets=buckets)
+
+    def pending_by_age(
+        self, policy_id: int, edges_seconds: Sequence[float], now: datetime | None = None
+    ) -> list[int]:
+        """How many accepted decisions await their outcome, by age: ``len(edges) + 1`` counts,
+        younger than ``edges[0]``, between consecutive edges (ascending), older than the last."""
+        now = now or utcnow()
+        cutoffs = [now - timedelta(seconds=edge) for edge in edges_seconds]
+        created = DecisionRow.created_at
+        columns = [func.coalesce(func.sum(case((created > cutoffs[0], 1), else_=0)), 0)]
+        for younger, older in itertools.pairwise(cutoffs):
+            in_band = (created <= younger) & (created > older)
+            columns.append(func.coalesce(func.sum(case((in_band, 1), else_=0)), 0))
+        columns.append(func.coalesce(func.sum(case((created <= cutoffs[-1], 1), else_=0)), 0))
+        with self._read() as session:
+            counts = session.execute(
+                select(*columns).where(
+                    DecisionRow.policy_id == policy_id, DecisionRow.state == "pending"
+                )
+            ).one()
+        return [int(n) for n in counts]
+
+    def last_decide(self, policy_id: int) -> LastDecide | None:
+        """When the policy last decided, with which model version, and how long it took."""
+        with self._read() as session:
+            row = session.execute(
+                select(
+                    CheckpointRow.created_at,
+                    CheckpointRow.model_version,
+                    CheckpointRow.decide_seconds,
+                ).where(CheckpointRow.policy_id == policy_id)
+            ).first()
+        return None if row is None else LastDecide(row[0], int(row[1]), row[2])
+
 
 def _name_taken(name: str) -> Conflict:
     return Conflict(
         Problem(("body", "name"), f"a policy named {name!r} already exists", "already_exists")
     )
+
+
+@dataclass(frozen=True)
+class BatchBucket:
+    """Consecutive decide batches ``first``..``last`` (1-based) of a policy, summed."""
+
+    first: int
+    last: int
+    last_at: datetime
+    decisions: int
+    accepted: int
+    exploratory: int
+    pseudo_labelled: int
+    pseudo_accepted: int
+    resolved: int  # accepted decisions of these batches whose outcome was received
+    pending: int
+    expired: int
+    repaid: int  # outcomes received for these batches' decisions
+    defaulted: int
+    model_version: int  # the highest among these batches
+
+
+@dataclass(frozen=True)
+class BatchSeries:
+    """A policy's decide batches (how many in all) and their buckets, oldest first."""
+
+    batches: int
+    buckets: list[BatchBucket]
+
+
+@dataclass(frozen=True)
+class LastDecide:
+    at: datetime
+    model_version: int
+    seconds: float | None  # None for a checkpoint older than migration 0002
