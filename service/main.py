@@ -17,7 +17,7 @@ from starlette.concurrency import run_in_threadpool
 
 from service.api.errors import install_error_handlers
 from service.api.middleware import BodySizeLimit, RequestLog
-from service.api.routes import decisions, feedback, health, policies
+from service.api.routes import dashboard, decisions, feedback, health, policies
 from service.core.config import Settings
 from service.core.errors import Conflict
 from service.db.migrate import upgrade_to_head
@@ -88,6 +88,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     for module in (policies, decisions, feedback, health):
         app.include_router(module.router)
+    app.include_router(dashboard.api)  # GET /v1/dashboard...: the JSON the page draws
+    app.include_router(dashboard.pages)  # /dashboard: the page, its login and static files
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestLog, metrics=app.state.metrics)  # outermost: logs 413s too
     return app

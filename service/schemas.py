@@ -372,3 +372,78 @@ class Health(BaseModel):
 class Readiness(BaseModel):
     status: Literal["ready"]
     policies: int
+
+
+# -- the dashboard (GET /v1/dashboard...; the page /dashboard draws its charts from these) -------
+
+
+class DashboardBucket(BaseModel):
+    """Consecutive decide batches ``first_batch``..``last_batch`` (1-based), summed.
+
+    A decide batch is the decisions of one decide request. ``repaid``, ``defaulted`` and
+    ``reward`` count the outcomes received so far for these batches' decisions, whenever they
+    arrived; ``cumulative_reward`` is the reward of every batch up to ``last_batch``.
+    """
+
+    first_batch: int
+    last_batch: int
+    last_at: datetime = Field(description="When the bucket's last batch was decided.")
+    decisions: int
+    accepted: int
+    exploratory: int = Field(description="Accepts the base model would have rejected.")
+    accept_rate: float = Field(description="accepted / decisions.")
+    pseudo_labelled: int = Field(description="PLOT: applicants given a positive pseudo-label.")
+    pseudo_accepted: int = Field(description="PLOT: of those, the ones lent to.")
+    outcomes: int = Field(description="Accepted decisions whose outcome was received.")
+    pending: int = Field(description="Accepted decisions still awaiting their outcome.")
+    expired: int = Field(description="Accepted decisions dropped at their outcome deadline.")
+    repaid: int
+    defaulted: int
+    reward: int = Field(description="repaid - defaulted: +1 per repaid loan, -1 per default.")
+    cumulative_reward: int
+    model_version: int = Field(description="The highest model version among these batches.")
+
+
+class PendingAgeOut(BaseModel):
+    """Accepted decisions awaiting their outcome, made between these ages (seconds) ago."""
+
+    label: str
+    min_age_seconds: float
+    max_age_seconds: float | None = Field(description="None: no upper bound.")
+    count: int
+
+
+class LastDecideOut(BaseModel):
+    at: datetime
+    model_version: int
+    seconds: float | None = Field(
+        description="The decide's latency in the engine, from its start to its commit (train, "
+        "decide, serialise); None for a decide made before the server stored it."
+    )
+
+
+class DashboardPolicySummary(BaseModel):
+    """A policy's headline figures (the dashboard's policy list)."""
+
+    name: str
+    algorithm: Algorithm
+    created_at: datetime
+    stats: PolicyStatsOut
+    accept_rate: float | None = Field(description="accepted / decisions; None before any.")
+    last_decide: LastDecideOut | None
+
+
+class DashboardOverview(BaseModel):
+    policies: list[DashboardPolicySummary]
+
+
+class PolicyDashboard(DashboardPolicySummary):
+    """One policy's dashboard: its figures and the series of its charts, in bounded points."""
+
+    batches: int = Field(description="The policy's decide batches, all of them.")
+    points: int = Field(description="The most buckets asked for (the query's 'points').")
+    series: list[DashboardBucket] = Field(
+        description="At most 'points' buckets of consecutive batches (equal sizes, give or take "
+        "one), oldest first."
+    )
+    pending_by_age: list[PendingAgeOut]
