@@ -11,7 +11,7 @@ STAMP  := $(SIM)
 # The real data sets live beside the checkout (never copied in); override to point elsewhere.
 export PLOT_DATA_DIR ?= $(abspath ../shared/datasets)
 
-.PHONY: setup demo test check lint bench grid delay-study clean
+.PHONY: setup demo demo-serve test test-deps check lint bench grid delay-study clean
 
 $(VENV)/.installed-%: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -29,11 +29,39 @@ demo: $(SIM)
 	$(PY) -m simulator replay --spawn --dataset synthetic --policy plot,greedy \
 		--steps 300 --seeds 2 --out runs/demo
 
+## The demo's replay into a server that keeps running afterwards, to look at its dashboard
+## (http://127.0.0.1:$(DEMO_PORT)/dashboard; Ctrl-C stops it). The replay runs only when the
+## database ($(DEMO_DB)) does not exist yet; later runs serve it as it is.
+DEMO_DB    ?= runs/demo-serve/plot.db
+DEMO_PORT  ?= 8000
+DEMO_STEPS ?= 300
+demo-serve: $(SIM)
+	mkdir -p $(dir $(DEMO_DB))
+	fresh=$$(test -f $(DEMO_DB) || echo 1); \
+	$(VENV)/bin/plot-server --db sqlite:///$(DEMO_DB) --port $(DEMO_PORT) --log-level warning & \
+	server=$$!; trap 'kill $$server 2>/dev/null' EXIT; trap 'exit 130' INT TERM; \
+	for i in $$(seq 150); do \
+		$(PY) -c "import urllib.request as u; u.urlopen('http://127.0.0.1:$(DEMO_PORT)/healthz')" \
+			2>/dev/null && break; sleep 0.2; \
+	done; \
+	if [ -n "$$fresh" ]; then \
+		$(PY) -m simulator replay --url http://127.0.0.1:$(DEMO_PORT) --dataset synthetic \
+			--policy plot,greedy --steps $(DEMO_STEPS) --seeds 2 --out runs/demo-serve || exit 1; \
+	fi; \
+	echo "dashboard: http://127.0.0.1:$(DEMO_PORT)/dashboard (Ctrl-C stops the server)"; \
+	wait $$server
+
 ## The gates, then the test suite (reads the real data from PLOT_DATA_DIR) with its coverage.
 ## Plain `pytest` on purpose (not `python -m pytest`, which puts the checkout on sys.path): what
 ## a newcomer or an IDE runs. It also runs every docstring example (pyproject.toml).
-test: check
+test: check test-deps
 	$(VENV)/bin/pytest -q --cov=service --cov=simulator --cov-report=term:skip-covered
+
+## What the browser test needs (tests/api/test_dashboard_browser.py): Debian's Chromium and its
+## driver, installed when missing (as root, as in CI). Without them the test skips, in CI it fails.
+test-deps:
+	command -v chromium >/dev/null && command -v chromedriver >/dev/null || \
+		(apt-get update && apt-get install -y chromium chromium-driver)
 
 ## Lint, formatting, types and the import contracts; each failure stops the build.
 check: lint

@@ -225,6 +225,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]] | None:
     out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as stack:
         url = stack.enter_context(spawned_server(args.api_key)) if args.spawn else args.url
+        if args.spawn:  # the live page of the server just started (docs/SERVICE.md)
+            print(f"dashboard: {url}/dashboard", flush=True)
         n_runs = len(args.policies.split(",")) * len(args.datasets.split(",")) * args.seeds
         records = collect(replay(args, url), n_runs, out)
     command = (
