@@ -31,9 +31,7 @@ import json
 import os
 import platform
 import shlex
-import socket
 import sqlite3
-import subprocess
 import sys
 import tempfile
 import time
@@ -53,6 +51,7 @@ from service.db.store import Store
 from service.domain import PolicySpec
 from service.engine import DecisionEngine
 from service.policies import PLOT
+from simulator.server import spawn_server
 
 REPO = Path(__file__).resolve().parents[1]
 N_FEATURES = 108  # Adult's encoded width
@@ -140,12 +139,6 @@ def draw_cell(data: Data, n: int, calls: int) -> tuple[np.ndarray, np.ndarray, l
 
 
 # -- the server --------------------------------------------------------------------------------
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def sqlite_url(db_path: Path) -> str:
     return f"sqlite:///{db_path}"
 
@@ -169,45 +162,17 @@ def prepare_database(db_path: Path, synchronous: str, X: np.ndarray, y: np.ndarr
 @contextmanager
 def running_server(db_path: Path, synchronous: str) -> Iterator[str]:
     """``python -m service.cli`` on a free port; yields its base URL once /healthz answers."""
-    port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("PLOT_")}
     env.update(
         PYTHONPATH=str(REPO),
         PLOT_SQLITE_SYNCHRONOUS=synchronous,
         PLOT_TORCH_THREADS=str(TORCH_THREADS),
     )
-    command = [sys.executable, "-m", "service.cli", "--db", sqlite_url(db_path)]
-    command += ["--port", str(port), "--log-level", "warning"]
     log_path = db_path.with_suffix(".log")
-    with open(log_path, "wb") as log:
-        process = subprocess.Popen(command, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        wait_healthy(url, process, log_path)
-        yield url
-    finally:
-        if process.poll() is None:
-            process.terminate()
-            try:
-                process.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-
-
-def wait_healthy(url: str, process: subprocess.Popen[bytes], log_path: Path) -> None:
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while True:
-        if process.poll() is not None:
-            raise RuntimeError(f"the server exited ({process.returncode}):\n{log_path.read_text()}")
-        try:
-            if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                return
-        except httpx.TransportError:
-            pass
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"the server did not start in {START_TIMEOUT_S:.0f} s")
-        time.sleep(0.05)
+    with spawn_server(
+        sqlite_url(db_path), env=env, cwd=REPO, log_path=log_path, timeout_s=START_TIMEOUT_S
+    ) as server:
+        yield server.url
 
 
 def post(client: httpx.Client, path: str, body: bytes) -> httpx.Response:

@@ -14,11 +14,8 @@ from __future__ import annotations
 import contextlib
 import math
 import shlex
-import socket
-import subprocess
 import sys
 import tempfile
-import time
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -31,17 +28,19 @@ from tqdm import tqdm
 
 from service.policies import Decisions
 from simulator.cli_args import parse_args
-from simulator.experiment import (
+from simulator.protocol import run_episode
+from simulator.report import write_report
+from simulator.runs import (
     Args,
     collect,
     command_line,
     episode_of,
     load,
     plan,
+    run_record,
     seed_everything,
 )
-from simulator.protocol import run_episode
-from simulator.report import write_report
+from simulator.server import spawn_server
 
 FEEDBACK_CHUNK = 5000  # outcomes per feedback request; the server's default cap is 10,000
 # (history imports are chunked by the protocol, simulator.protocol.HISTORY_CHUNK, 5000 loans)
@@ -134,47 +133,14 @@ def _check(response: httpx.Response) -> httpx.Response:
     return response
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @contextlib.contextmanager
 def spawned_server(api_key: str | None = None, timeout_s: float = 60) -> Iterator[str]:
     """A ``plot-server`` subprocess on a temporary SQLite file; yields its base URL."""
     with tempfile.TemporaryDirectory(prefix="plot-replay-") as folder:
-        port = free_port()
-        command = [
-            sys.executable,
-            "-m",
-            "service.cli",
-            "--db",
-            f"sqlite:///{Path(folder) / 'replay.db'}",
-            "--port",
-            str(port),
-            "--log-level",
-            "warning",
-        ]
-        if api_key:
-            command += ["--api-key", api_key]
-        server = subprocess.Popen(command)
-        url = f"http://127.0.0.1:{port}"
-        try:
-            deadline = time.monotonic() + timeout_s
-            while True:  # poll until it answers: start-up runs the migrations
-                if server.poll() is not None:
-                    raise RuntimeError(f"the server exited with code {server.returncode}")
-                with contextlib.suppress(httpx.TransportError):
-                    if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                        break
-                if time.monotonic() > deadline:
-                    raise RuntimeError(f"the server did not answer on {url} in {timeout_s} s")
-                time.sleep(0.2)
-            yield url
-        finally:
-            server.terminate()
-            server.wait(timeout=30)
+        extra = ["--api-key", api_key] if api_key else []
+        url = f"sqlite:///{Path(folder) / 'replay.db'}"
+        with spawn_server(url, extra, timeout_s=timeout_s) as server:
+            yield server.url
 
 
 def replay(args: ReplayArgs, url: str) -> Iterator[dict[str, Any]]:
@@ -198,14 +164,7 @@ def replay(args: ReplayArgs, url: str) -> Iterator[dict[str, Any]]:
                     record = run_episode(
                         client, dataset, run.baseline, episode, on_batch=lambda _: bar.update()
                     )
-                yield {
-                    "policy": run.label,
-                    "algorithm": run.algorithm,
-                    "params": run.params,
-                    "client": "http",
-                    "server_policy": client.name,
-                    **record,
-                }
+                yield run_record(run, "http", record, server_policy=client.name)
 
     return records()
 

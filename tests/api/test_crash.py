@@ -4,11 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
-import subprocess
-import sys
 import threading
-import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -16,58 +13,26 @@ import httpx
 import numpy as np
 from api_helpers import applicants, label
 
+from simulator.server import spawn_server
+
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextmanager
-def server(db_path: Path, log_path: Path):
+def server(db_path: Path, log_path: Path) -> Iterator[tuple[object, str]]:
     """``python -m service.cli`` on a free port; yields (process, base URL) once /healthz is up."""
-    port = _free_port()
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    with open(log_path, "ab") as log:
-        process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "service.cli",
-                "--db",
-                f"sqlite:///{db_path}",
-                "--port",
-                str(port),
-                "--log-level",
-                "warning",
-                "--default-policy",
-                '{"name": "p", "algorithm": "plot", "features": 3, '
-                '"params": {"steps": 5, "clone_steps": 10, "hidden": 8}}',
-            ],
-            cwd=REPO,
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:  # wait for start-up: poll /healthz, bounded
-            assert process.poll() is None, log_path.read_text()
-            try:
-                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, "server did not start"
-            time.sleep(0.05)
-        yield process, url
-    finally:
-        if process.poll() is None:
-            process.kill()
-        process.wait(timeout=30)
+    default = (
+        '{"name": "p", "algorithm": "plot", "features": 3, '
+        '"params": {"steps": 5, "clone_steps": 10, "hidden": 8}}'
+    )
+    with spawn_server(
+        f"sqlite:///{db_path}",
+        ["--default-policy", default],
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+        cwd=REPO,
+        log_path=log_path,
+    ) as spawned:
+        yield spawned.process, spawned.url
 
 
 def test_sigkill_mid_stream_loses_nothing_acknowledged(tmp_path):
