@@ -107,7 +107,7 @@ def cached_baseline(
 
     Returns
     -------
-    Baseline
+    baseline
         Equal to ``fit_baseline(dataset, steps, hidden, lr, seed)`` in the same process
         settings (the key holds everything the fit depends on); ``source`` says which it was.
         An unreadable cache file is refitted and rewritten.

@@ -111,18 +111,19 @@ def fit_logistic(
 
     Parameters
     ----------
-    X : np.ndarray
+    X
         ``(m, k)`` inputs (float64).
-    y : np.ndarray
+    y
         ``(m,)`` labels in {0, 1}.
-    penalty : float
+    penalty
         ``lambda`` in ``sum_i logloss_i + (lambda / 2) ||w||^2``; must be > 0.
 
     Returns
     -------
-    weights : np.ndarray
+    weights
         ``(k,)``.
-    bias : float
+    bias
+        The intercept.
 
     Examples
     --------
@@ -163,21 +164,17 @@ def build_history(
 
     Parameters
     ----------
-    dataset : Dataset
+    dataset
         The population.
-    seed : int
+    seed
         The episode's seed.
-    n_history : int
+    n_history
         N, history applicants: drawn with replacement for ``order="iid"``; the first N rows of
         the file for ``order="file"``.
-    accept_fraction : float
+    accept_fraction
         F in (0, 1]: the incumbent lends to its top ``round(F N)``.
-    order : str
+    order
         The episode's order, ``"iid"`` or ``"file"``.
-
-    Returns
-    -------
-    History
 
     Raises
     ------

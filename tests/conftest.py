@@ -1,21 +1,12 @@
-"""Shared fixtures: small data for policy tests, and the real data folder.
+"""Shared fixtures: small data for policy tests.
 
 Plain helpers (not fixtures) live in importable modules: ``policies/policy_helpers.py``,
 ``api/api_helpers.py``."""
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-
-@pytest.fixture(scope="session")
-def data_dir() -> Path:
-    """``$PLOT_DATA_DIR``, else the shared folder beside the checkout."""
-    return Path(os.environ.get("PLOT_DATA_DIR", Path(__file__).parents[2] / "shared" / "datasets"))
 
 
 @pytest.fixture

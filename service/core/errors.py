@@ -60,12 +60,6 @@ class Unauthorized(ServiceError):
     status_code = 401
 
 
-class PayloadTooLarge(ServiceError):
-    """The request body exceeds ``max_body_bytes`` (413)."""
-
-    status_code = 413
-
-
 class Unavailable(ServiceError):
     """The database cannot be reached or a policy cannot be loaded (503)."""
 

@@ -53,22 +53,18 @@ def load_dataset(
 
     Parameters
     ----------
-    spec : str
+    spec
         One of ``DATASET_NAMES`` or ``"csv:PATH"`` (PATH absolute or relative to the current
         working directory, not to the data folder).
-    data_dir : Path, optional
+    data_dir
         Folder holding ``adult/``, ``bank/``, ``mnist/``; defaults to ``$PLOT_DATA_DIR``, else
         ``data``. Unused by the generated sets and by csv.
-    label, positive : str, optional
+    label, positive
         csv only, required there: the label column and its positive value.
-    drop : Sequence[str]
+    drop
         csv only: columns to leave out of the features.
-    seed : int
+    seed
         Seed of the generated sets (xor, synthetic); the real files are deterministic.
-
-    Returns
-    -------
-    Dataset
 
     Raises
     ------

@@ -74,12 +74,8 @@ def load_adult(data_dir: Path | None = None) -> Dataset:
 
     Parameters
     ----------
-    data_dir : Path, optional
+    data_dir
         Folder holding ``adult/``; defaults to ``$PLOT_DATA_DIR``, else ``data``.
-
-    Returns
-    -------
-    Dataset
     """
     folder = resolve_data_dir(data_dir) / "adult"
     paths = [require_file(folder / file, "UCI Adult", ADULT_SOURCE) for file in ADULT_FILES]

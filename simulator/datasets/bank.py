@@ -49,12 +49,8 @@ def load_bank(data_dir: Path | None = None) -> Dataset:
 
     Parameters
     ----------
-    data_dir : Path, optional
+    data_dir
         Folder holding ``bank/``; defaults to ``$PLOT_DATA_DIR``, else ``data``.
-
-    Returns
-    -------
-    Dataset
     """
     folder = resolve_data_dir(data_dir) / "bank"
     path = require_file(folder / BANK_FILE, "UCI Bank Marketing", BANK_SOURCE)

@@ -22,15 +22,15 @@ class Dataset:
 
     Attributes
     ----------
-    name : str
+    name
         The spec it was loaded from (``"adult"``, ``"csv:/path/file.csv"``, ...).
-    X : np.ndarray
+    X
         Features, float32, shape ``(n, d)``, C-contiguous.
-    y : np.ndarray
+    y
         Labels, int64, shape ``(n,)``, values in {0, 1}; 1 = repays / positive class.
-    feature_names : list[str]
+    feature_names
         One name per column of ``X``.
-    mu : np.ndarray or None
+    mu
         float64 ``(n,)``, the true ``P(y = 1 | x)`` where known (generated sets), else None.
     """
 
@@ -66,11 +66,6 @@ class Dataset:
             )
 
     @property
-    def n_rows(self) -> int:
-        """Number of rows ``n``."""
-        return int(self.X.shape[0])
-
-    @property
     def n_features(self) -> int:
         """Number of feature columns ``d``."""
         return int(self.X.shape[1])
@@ -81,7 +76,7 @@ def data_dir() -> Path:
 
     Returns
     -------
-    Path
+    folder
         ``$PLOT_DATA_DIR`` if that variable is set and non-empty, else ``Path("data")``
         (relative to the current working directory). From the project root the shared
         copy is ``../shared/datasets``.
@@ -100,11 +95,11 @@ def require_file(path: Path, dataset: str, source: str) -> Path:
 
     Parameters
     ----------
-    path : Path
+    path
         The exact file looked for.
-    dataset : str
+    dataset
         Human name of the data set, e.g. ``"UCI Adult"``.
-    source : str
+    source
         Where to download it.
 
     Raises
@@ -137,18 +132,18 @@ def encode_table(
 
     Parameters
     ----------
-    frame : pd.DataFrame
+    frame
         The table, features only (no label column).
-    numeric_columns, categorical_columns : Sequence[str]
+    numeric_columns, categorical_columns
         Which columns to encode and how, in output order.
-    missing_category : str
+    missing_category
         Category given to missing categorical values.
 
     Returns
     -------
-    X : np.ndarray
+    X
         float32, C-contiguous, shape ``(n, n_numeric + total categories)``.
-    feature_names : list[str]
+    feature_names
         ``col`` for numerics, ``col=value`` for indicators.
     """
     n = len(frame)

@@ -30,18 +30,18 @@ def load_csv(
 
     Parameters
     ----------
-    path : Path or str
+    path
         The file, absolute or relative to the current working directory.
-    label : str
+    label
         The label column.
-    positive : str
+    positive
         The label value of the positive class (compared as stripped text).
-    drop : Sequence[str]
+    drop
         Columns to leave out of the features.
 
     Returns
     -------
-    Dataset
+    dataset
         Named ``"csv:<path>"``.
 
     Raises

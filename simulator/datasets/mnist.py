@@ -39,14 +39,10 @@ def load_mnist(data_dir: Path | None = None, positive_digit: int = 5) -> Dataset
 
     Parameters
     ----------
-    data_dir : Path, optional
+    data_dir
         Folder holding ``mnist/``; defaults to ``$PLOT_DATA_DIR``, else ``data``.
-    positive_digit : int
+    positive_digit
         The digit labelled 1.
-
-    Returns
-    -------
-    Dataset
     """
     folder = resolve_data_dir(data_dir) / "mnist"
     images_path = require_file(folder / MNIST_IMAGES_FILE, "MNIST test images", MNIST_SOURCE)

@@ -30,14 +30,14 @@ def load_synthetic(
 
     Parameters
     ----------
-    n, d, hidden : int
+    n, d, hidden
         Rows, input features and teacher hidden units.
-    seed : int
+    seed
         Seed of the generator; same seed, same data set.
 
     Returns
     -------
-    Dataset
+    dataset
         With ``mu`` set.
     """
     if n < 2 or d < 1 or hidden < 1:

@@ -20,12 +20,12 @@ def xor_cluster_ids(n_per_cluster: int = 1000) -> np.ndarray:
 
     Parameters
     ----------
-    n_per_cluster : int
+    n_per_cluster
         Points per cluster, as passed to :func:`load_xor`.
 
     Returns
     -------
-    np.ndarray
+    labels
         int64, shape ``(4 * n_per_cluster,)``.
     """
     return np.repeat(np.arange(len(XOR_CENTRES), dtype=np.int64), n_per_cluster)
@@ -43,14 +43,10 @@ def load_xor(n_per_cluster: int = 1000, seed: int = 0) -> Dataset:
 
     Parameters
     ----------
-    n_per_cluster : int
+    n_per_cluster
         Points per cluster.
-    seed : int
+    seed
         Seed of ``np.random.default_rng``; same seed, same points.
-
-    Returns
-    -------
-    Dataset
     """
     if n_per_cluster < 1:
         raise ValueError(f"n_per_cluster must be at least 1, got {n_per_cluster}")
