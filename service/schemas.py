@@ -18,7 +18,7 @@ from pydantic import (
     model_validator,
 )
 
-from service.domain import DeadlineAction, PolicySpec
+from service.domain import DeadlineAction, FeedbackStatus, PolicySpec
 from service.encoding import FiniteNumber
 from service.policies import POLICIES
 
@@ -319,7 +319,7 @@ class HistoryResponse(BaseModel):
 
 class FeedbackResult(BaseModel):
     decision_id: str
-    status: Literal["recorded", "duplicate"]
+    status: FeedbackStatus
 
 
 class FeedbackResponse(BaseModel):
@@ -328,6 +328,8 @@ class FeedbackResponse(BaseModel):
 
 class OutcomeOut(BaseModel):
     repaid: bool
+    # service.domain.OutcomeSource but history (an imported loan is not audited); as the
+    # deadline_action above is DeadlineAction's: tests/service/test_domain.py holds them equal
     source: Literal["client", "deadline", "bulk"]
     received_at: datetime
 
@@ -347,7 +349,7 @@ class DecisionRecordOut(BaseModel):
     exploratory: bool
     pseudo_labelled: bool
     model_version: int
-    state: Literal["rejected", "pending", "resolved", "expired"]
+    state: Literal["rejected", "pending", "resolved", "expired"]  # DecisionState but history
     created_at: datetime
     expired_at: datetime | None
     outcome: OutcomeOut | None

@@ -614,9 +614,9 @@ class Store:
                 ones(DecisionRow.exploratory).label("exploratory"),
                 ones(DecisionRow.pseudo_labelled).label("pseudo"),
                 ones(DecisionRow.pseudo_labelled & accept).label("pseudo_accepted"),
-                ones(DecisionRow.state == "resolved").label("resolved"),
-                ones(DecisionRow.state == "pending").label("pending"),
-                ones(DecisionRow.state == "expired").label("expired"),
+                ones(DecisionRow.state == DecisionState.RESOLVED).label("resolved"),
+                ones(DecisionRow.state == DecisionState.PENDING).label("pending"),
+                ones(DecisionRow.state == DecisionState.EXPIRED).label("expired"),
                 ones(OutcomeRow.repaid.is_(True)).label("repaid"),
                 ones(OutcomeRow.repaid.is_(False)).label("defaulted"),
                 func.max(DecisionRow.model_version).label("version"),
@@ -698,7 +698,8 @@ class Store:
         with self._read() as session:
             counts = session.execute(
                 select(*columns).where(
-                    DecisionRow.policy_id == policy_id, DecisionRow.state == "pending"
+                    DecisionRow.policy_id == policy_id,
+                    DecisionRow.state == DecisionState.PENDING,
                 )
             ).one()
         return [int(n) for n in counts]
