@@ -32,18 +32,10 @@ from service.domain import (
     PolicyStats,
 )
 from service.encoding import APPLICANTS_LOC, schema_width
-from service.live import (
-    LivePolicies,
-    LivePolicy,
-    deserialise_state,
-    no_policy,
-    serialise_state,
-)
+from service.live import LivePolicies, LivePolicy, no_policy, serialise_state
 from service.metrics import ServiceMetrics
 from service.params import validate_params
 from service.policies import Decisions, post_process
-
-__all__ = ["DecisionEngine", "deserialise_state", "serialise_state", "validate_params"]
 
 
 class DecisionEngine:
