@@ -83,19 +83,28 @@ def browser(chromium: tuple[str, str]) -> Iterator[Any]:
 def _open(driver: Any, url: str) -> float:
     """Load ``url`` and wait until the script has drawn the charts; the render time in ms
     (navigation start to the charts drawn, from the page's own performance timeline)."""
-    from selenium.webdriver.support.ui import WebDriverWait
-
     driver.get(url)
-    WebDriverWait(driver, 30).until(
-        lambda d: d.execute_script("return document.body.dataset.rendered === '1'")
-    )
+    _wait(driver, lambda d: d.execute_script("return document.body.dataset.rendered === '1'"))
     return driver.execute_script(
         "return performance.getEntriesByName('dashboard-rendered')[0].startTime"
     )
 
 
+# The one error the browser logs on purpose: the 401 of a wrong key at the login form.
+WRONG_KEY_LOG = (
+    "/dashboard/login - Failed to load resource: the server responded with a status of 401"
+)
+
+
 def _errors(driver: Any) -> list[dict[str, Any]]:
+    """The browser's console errors since the last call."""
     return [entry for entry in driver.get_log("browser") if entry["level"] == "SEVERE"]
+
+
+def _wait(driver: Any, condition: Any, seconds: float = 30) -> None:
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    WebDriverWait(driver, seconds).until(condition)
 
 
 def _field(driver: Any, name: str) -> str:
@@ -189,16 +198,12 @@ def test_replay_then_dashboard_with_login(browser, tmp_path):
         assert browser.current_url == f"{url}/dashboard/login"
         browser.find_element(By.ID, "key").send_keys("wrong")
         browser.find_element(By.ID, "login").click()
+        _wait(browser, lambda d: d.find_elements(By.ID, "login-error"))
         assert browser.find_element(By.ID, "login-error").text == "Wrong API key."
-        browser.get_log("browser")  # the 401 of the wrong key is logged: expected, dropped
         browser.find_element(By.ID, "key").send_keys(KEY)
         started = time.perf_counter()
         browser.find_element(By.ID, "login").click()
-        from selenium.webdriver.support.ui import WebDriverWait
-
-        WebDriverWait(browser, 30).until(
-            lambda d: d.execute_script("return document.body.dataset.rendered === '1'")
-        )
+        _wait(browser, lambda d: d.execute_script("return document.body.dataset.rendered === '1'"))
         seconds = time.perf_counter() - started
         print(f"\ndashboard after login (a replay of 30 batches): {seconds:.3f} s")
         assert browser.current_url == f"{url}/dashboard"
@@ -223,18 +228,18 @@ def test_replay_then_dashboard_with_login(browser, tmp_path):
             f"/v1/policies/{name}/decide",
             json={"applicants": rng.normal(size=(5, features)).round(3).tolist()},
         ).raise_for_status()
-        WebDriverWait(browser, 20).until(
-            lambda _: _field(browser, "stats.decisions") == str(before + 5)
-        )
+        _wait(browser, lambda _: _field(browser, "stats.decisions") == str(before + 5))
         _assert_page_equals_api(browser, http, name)
-        assert _errors(browser) == []
+        logged = [e["message"] for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+        assert any(WRONG_KEY_LOG in message for message in logged), logged  # the wrong key
+        assert [message for message in logged if WRONG_KEY_LOG not in message] == []
         SCREENSHOT.parent.mkdir(exist_ok=True)
         browser.save_screenshot(str(SCREENSHOT))
         assert SCREENSHOT.stat().st_size > 10_000
 
         # logging out ends the session: the page asks for the key again
         browser.find_element(By.ID, "logout").click()
-        assert browser.current_url == f"{url}/dashboard/login"
+        _wait(browser, lambda d: d.current_url == f"{url}/dashboard/login")
         browser.get(f"{url}/dashboard")
         assert browser.current_url == f"{url}/dashboard/login"
         assert _errors(browser) == []
