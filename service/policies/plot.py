@@ -44,10 +44,10 @@ class PLOT(Policy):
         ``R``, the focus radius; None (or ``inf``) keeps all labelled data, ``R = inf``. None is
         how JSON, which has no infinity, spells it.
     clone_steps
-        Adam steps of the clone per batch; None means 8x ``steps`` (the authors' budget).
+        Adam steps of the clone per batch (100); None means 8x ``steps`` (the authors' budget).
     margin
-        ``kappa``: only base rejects with logit ``>= -kappa`` (base probability of repayment
-        ``>= sigmoid(-kappa)``) may be pseudo-labelled; None: every base reject (the paper).
+        ``kappa`` (2): only base rejects with logit ``>= -kappa`` (base probability of repayment
+        ``>= sigmoid(-2) = 0.12``) may be pseudo-labelled; None: every base reject (the paper).
     decide_with
         ``"clone"``: the clone decides the whole batch (Algorithm 1). ``"selected"``: the clone
         decides only the pseudo-labelled points and the base model the others (the authors' code).
@@ -59,7 +59,20 @@ class PLOT(Policy):
     tau, delta
         The margin and confidence of the theorem schedule.
     hidden, lr, steps, batch_size, seed, weight_decay
-        The base network and its training, as in :class:`~service.policies.base.Policy`.
+        The base network and its training, as in :class:`~service.policies.base.Policy`;
+        ``weight_decay`` defaults to 1e-4 here (0 for the other policies).
+
+    Notes
+    -----
+    The defaults (100 clone steps, ``kappa = 2``, weight decay 1e-4, the clone deciding) were
+    chosen on seeds 100 and 101 (docs/RESULTS.md, "The PLOT study"), one setting for every data
+    set. Why: without weight decay the base network's logits run off to -40 and beyond on the
+    data it has memorised, so "how far from the boundary" means nothing, and an 800-step clone
+    memorises any single pseudo point whatever its neighbours say: the optimism lends to
+    pseudo-labelled defaulters nearly as often as to repayers. A light L2 keeps the logits on a
+    scale where the margin ``kappa`` means a probability, and the margin spends exploration only
+    on rejects that could plausibly repay. The authors' settings remain the preset
+    :class:`~service.policies.plot_paper.PaperPLOT` (``plot_paper``).
 
     Examples
     --------
@@ -80,9 +93,9 @@ class PLOT(Policy):
         epsilon: float = 0.1,
         weight: float = 1.0,
         radius: float | None = None,
-        clone_steps: int | None = None,
+        clone_steps: int | None = 100,
         decide_with: str = "clone",
-        margin: float | None = None,
+        margin: float | None = 2.0,
         weight_schedule: str = "constant",
         tau: float = 0.5,
         delta: float = 0.1,
@@ -91,7 +104,7 @@ class PLOT(Policy):
         steps: int = 100,
         batch_size: int = 32,
         seed: int = 0,
-        weight_decay: float = 0.0,
+        weight_decay: float = 1e-4,
     ):
         if decide_with not in ("clone", "selected"):
             raise ValueError(f"decide_with must be 'clone' or 'selected', got {decide_with!r}")

@@ -60,9 +60,11 @@ def test_learning_moves_the_model(algorithm, two_blobs):
     assert not np.allclose(before, policy.predict_proba(X[:50]))
 
 
-def test_pseudo_set_is_coin_and_base_rejects(two_blobs):
+@pytest.mark.parametrize("margin", [None, 0.5])
+def test_pseudo_set_is_coin_and_base_rejects(margin, two_blobs):
+    """Coin-selected base rejects, within ``margin`` of the boundary in logit space if set."""
     X, y = two_blobs
-    policy = PLOT(3, epsilon=0.3, seed=2, **SMALL, clone_steps=20)
+    policy = PLOT(3, epsilon=0.3, margin=margin, seed=2, **SMALL, clone_steps=20)
     play(policy, X, y, 3)
     rng = np.random.default_rng(11)
     for _ in range(5):
@@ -72,10 +74,14 @@ def test_pseudo_set_is_coin_and_base_rejects(two_blobs):
         twin._trainer.fit(
             twin._model, twin._buffer.X, twin._buffer.y, twin._buffer.rows(), twin.steps, twin._rng
         )
-        base_rejects = twin._model.logits(torch.from_numpy(batch)).numpy() < 0
+        logits = twin._model.logits(torch.from_numpy(batch)).numpy()
+        base_rejects = logits < 0
+        within = np.ones(32, bool) if margin is None else logits >= -margin
         coin = twin._rng.random(32) < 0.3
         decisions = policy.decide(batch)
-        np.testing.assert_array_equal(decisions.pseudo_labelled, coin & base_rejects)
+        np.testing.assert_array_equal(decisions.pseudo_labelled, coin & base_rejects & within)
+        if margin is not None:
+            assert (base_rejects & ~within).any()  # the margin left some rejects out
         np.testing.assert_array_equal(decisions.p_base < 0.5, base_rejects)
         accepted = np.flatnonzero(decisions.accept)
         policy.learn(batch[accepted], (batch[accepted, 0] > 0).astype(int))
@@ -84,7 +90,7 @@ def test_pseudo_set_is_coin_and_base_rejects(two_blobs):
 @pytest.mark.parametrize("epsilon", [0.0, 1.0])
 def test_pseudo_set_at_the_extremes(epsilon, two_blobs):
     X, y = two_blobs
-    policy = PLOT(3, epsilon=epsilon, seed=1, **SMALL, clone_steps=20)
+    policy = PLOT(3, epsilon=epsilon, margin=None, seed=1, **SMALL, clone_steps=20)
     for decisions in play(policy, X, y, 6)[1:]:
         expected = (decisions.p_base < 0.5) if epsilon == 1 else np.zeros(len(decisions), bool)
         np.testing.assert_array_equal(decisions.pseudo_labelled, expected)
