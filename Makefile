@@ -11,7 +11,7 @@ STAMP  := $(SIM)
 # The real data sets live beside the checkout (never copied in); override to point elsewhere.
 export PLOT_DATA_DIR ?= $(abspath ../shared/datasets)
 
-.PHONY: setup demo demo-serve test test-deps check lint bench grid delay-study clean
+.PHONY: setup demo demo-serve test test-deps check lint bench grid grid-incumbent study recheck delay-study clean
 
 $(VENV)/.installed-%: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -77,11 +77,29 @@ bench: $(SIM)
 	$(PY) bench/bench_plot_step.py
 	$(PY) bench/bench_service.py
 
-## The paper's grid (docs/RESULTS.md): about an hour on 2 cores.
-grid: $(STAMP)
-	$(PY) -m simulator experiment --datasets adult,bank,mnist \
-		--policies greedy,egreedy,neuralucb:nu=0.1,neuralucb:nu=1,neuralucb:nu=4,neuralucb:nu=10,neural_linucb:alpha=0.1,neural_linucb:alpha=1,neural_linucb:alpha=4,neural_linucb:alpha=10,plot,plot:decide_with=selected,plot:clone_steps=100 \
-		--seeds 5 --steps 2000 --batch 32 --out runs/grid
+## The grid of docs/RESULTS.md: every policy on Adult, Bank and MNIST, T = 2000, B = 32, seeds
+## 0-4, from an accept-all first batch (cold) and from an incumbent's loan book; VW needs [dev].
+GRID_POLICIES ?= greedy,greedy:weight_decay=0.0001,egreedy,neuralucb:nu=4,neural_linucb:alpha=4,vw_squarecb,vw_epsilon,plot_paper,plot
+GRID_ARGS     := --datasets adult,bank,mnist --seeds 5 --steps 2000 --batch 32
+grid: $(DEV)
+	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) --out runs/grid
+grid-incumbent: $(DEV)
+	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) \
+		--start incumbent --history 2000 --incumbent-accept 0.3 --out runs/grid-incumbent
+
+## The PLOT study's screen (docs/RESULTS.md): the variants on seeds 100-101, which are never
+## reported as results, so that the default is not chosen on the seeds it is judged on.
+STUDY_POLICIES ?= greedy,greedy:lr=0.001,greedy:weight_decay=0.001,greedy:weight_decay=0.0001,plot:margin=None:weight_decay=0.0,plot:margin=None:weight_decay=0.0:lr=0.001,plot:weight_decay=0.0:lr=0.001,plot:margin=None:weight_decay=0.001,plot:weight_decay=0.001,plot:weight_decay=0.001:margin=1,plot:weight_decay=0.001:decide_with=selected,plot:weight_decay=0.001:clone_steps=50,plot:weight_decay=0.01,plot,plot:decide_with=selected,plot:weight_decay=0.0:decide_with=selected
+study: $(DEV)
+	$(PY) -m simulator experiment --datasets adult,bank,mnist --seeds 2 --first-seed 100 \
+		--steps 2000 --batch 32 --policies $(STUDY_POLICIES) --out runs/study
+
+## The kept recheck: the current code makes the kept grid's decisions bit for bit.
+recheck: $(DEV)
+	$(PY) -m simulator experiment --datasets adult --seeds 1 --steps 2000 --batch 32 \
+		--policies greedy,plot_paper:clone_steps=100,neuralucb:nu=4,plot_paper --out runs/recheck
+	$(PY) -m simulator summarize --inputs runs/recheck/results.jsonl --out runs/recheck \
+		--same-as docs/results/grid/results.jsonl:plot=plot_paper
 
 clean:
 	rm -rf runs .pytest_cache .ruff_cache .mypy_cache .coverage

@@ -41,7 +41,9 @@ class Args:
     params: list[str] = field(default_factory=list)
     """name=value for every policy that takes that hyper-parameter (repeatable)"""
     seeds: int = 5
-    """number of seeds; runs use seeds 0..seeds-1 (policy, batches and delays)"""
+    """number of seeds; runs use seeds first_seed..first_seed+seeds-1 (policy, batches, delays)"""
+    first_seed: int = 0
+    """the first seed (e.g. 100: choose defaults on seeds that are not reported, 0..4)"""
     steps: int = 2000
     """T, the number of batches"""
     batch: int = 32
@@ -138,7 +140,7 @@ def plan(args: Args) -> list[Run]:
         runs += [
             Run(name, baseline, label, algorithm, params, seed)
             for label, algorithm, params in policies
-            for seed in range(args.seeds)
+            for seed in range(args.first_seed, args.first_seed + args.seeds)
         ]
     return runs
 

@@ -21,7 +21,7 @@ class SummarizeArgs:
     """Merge results.jsonl files into one summary.md, regret.png and pseudo_labels.png."""
 
     inputs: str = ""
-    """comma-separated results.jsonl paths"""
+    """comma-separated results.jsonl paths; PATH:old=new reads that file's algorithm old as new"""
     out: str = "runs/summary"
     """output folder"""
     title: str = "Summary"
@@ -32,13 +32,23 @@ class SummarizeArgs:
 
 
 def read_records(paths: str) -> list[dict[str, Any]]:
-    return [
-        json.loads(line)
-        for path in paths.split(",")
-        if path
-        for line in Path(path).read_text().splitlines()
-        if line.strip()
-    ]
+    """The records of comma-separated results.jsonl files. ``PATH:old=new`` reads that file's
+    algorithm ``old`` as ``new`` (in the algorithm and the policy label it starts), e.g.
+    ``grid/results.jsonl:plot=plot_paper`` for records written when ``plot`` had the authors'
+    settings."""
+    records = []
+    for spec in (p for p in paths.split(",") if p):
+        path, _, rename = spec.partition(":")
+        old, _, new = rename.partition("=")
+        for line in Path(path).read_text().splitlines():
+            if not line.strip():
+                continue
+            record = json.loads(line)
+            if old and record["algorithm"] == old:
+                record["algorithm"] = new
+                record["policy"] = new + record["policy"][len(old) :]
+            records.append(record)
+    return records
 
 
 def compare(records: list[dict[str, Any]], others: list[dict[str, Any]]) -> str:
