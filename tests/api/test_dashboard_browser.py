@@ -26,7 +26,13 @@ import pytest
 from simulator.replay import spawned_server
 
 REPO = Path(__file__).resolve().parents[2]
-SCREENSHOT = REPO / "docs" / "dashboard.png"
+# The README's picture is refreshed only on request (PLOT_UPDATE_SCREENSHOT=1), so that running
+# the suite leaves the checkout as it was; otherwise the screenshot goes to runs/.
+SCREENSHOT = (
+    REPO / "docs" / "dashboard.png"
+    if os.environ.get("PLOT_UPDATE_SCREENSHOT") == "1"
+    else REPO / "runs" / "dashboard.png"
+)
 KEY = "browser-test-key"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 
@@ -233,7 +239,7 @@ def test_replay_then_dashboard_with_login(browser, tmp_path):
         logged = [e["message"] for e in browser.get_log("browser") if e["level"] == "SEVERE"]
         assert any(WRONG_KEY_LOG in message for message in logged), logged  # the wrong key
         assert [message for message in logged if WRONG_KEY_LOG not in message] == []
-        SCREENSHOT.parent.mkdir(exist_ok=True)
+        SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
         browser.save_screenshot(str(SCREENSHOT))
         assert SCREENSHOT.stat().st_size > 10_000
 
