@@ -46,8 +46,8 @@ class PLOT(Policy):
     clone_steps
         Adam steps of the clone per batch (100); None means 8x ``steps`` (the authors' budget).
     margin
-        ``kappa`` (2): only base rejects with logit ``>= -kappa`` (base probability of repayment
-        ``>= sigmoid(-2) = 0.12``) may be pseudo-labelled; None: every base reject (the paper).
+        ``kappa`` (6): only base rejects with logit ``>= -kappa`` (base probability of repayment
+        ``>= sigmoid(-6) = 0.25%``) may be pseudo-labelled; None: every base reject (the paper).
     decide_with
         ``"clone"``: the clone decides the whole batch (Algorithm 1). ``"selected"``: the clone
         decides only the pseudo-labelled points and the base model the others (the authors' code).
@@ -64,14 +64,17 @@ class PLOT(Policy):
 
     Notes
     -----
-    The defaults (100 clone steps, ``kappa = 2``, weight decay 1e-4, the clone deciding) were
+    The defaults (100 clone steps, ``kappa = 6``, weight decay 1e-4, the clone deciding) were
     chosen on seeds 100 and 101 (docs/RESULTS.md, "The PLOT study"), one setting for every data
-    set. Why: without weight decay the base network's logits run off to -40 and beyond on the
-    data it has memorised, so "how far from the boundary" means nothing, and an 800-step clone
-    memorises any single pseudo point whatever its neighbours say: the optimism lends to
-    pseudo-labelled defaulters nearly as often as to repayers. A light L2 keeps the logits on a
-    scale where the margin ``kappa`` means a probability, and the margin spends exploration only
-    on rejects that could plausibly repay. The authors' settings remain the preset
+    set, and so that PLOT still escapes the XOR trap that holds greedy (a tighter margin,
+    ``kappa = 2`` or 4, leaves it trapped on some seeds: the repayers it has never seen sit far
+    below the boundary). Why these: without weight decay the base network's logits run off to
+    -40 and beyond on data it has memorised, so "how far from the boundary" means nothing, and an
+    800-step clone memorises any single pseudo point whatever its neighbours say: the optimism
+    lends to pseudo-labelled defaulters nearly as often as to repayers. A light L2 keeps the
+    logits on a scale where ``kappa`` means a probability, and the margin spends no exploration
+    on rejects the base model is sure of (on Bank, where 89% default, most of them). The
+    authors' settings remain the preset
     :class:`~service.policies.plot_paper.PaperPLOT` (``plot_paper``).
 
     Examples
@@ -95,7 +98,7 @@ class PLOT(Policy):
         radius: float | None = None,
         clone_steps: int | None = 100,
         decide_with: str = "clone",
-        margin: float | None = 2.0,
+        margin: float | None = 6.0,
         weight_schedule: str = "constant",
         tau: float = 0.5,
         delta: float = 0.1,
