@@ -87,12 +87,13 @@ grid-incumbent: $(DEV)
 	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) \
 		--start incumbent --history 2000 --incumbent-accept 0.3 --out runs/grid-incumbent
 
-## The PLOT study's screen (docs/RESULTS.md): the variants on seeds 100-101, which are never
-## reported as results, so that the default is not chosen on the seeds it is judged on.
-STUDY_POLICIES ?= greedy,greedy:lr=0.001,greedy:weight_decay=0.001,greedy:weight_decay=0.0001,plot:margin=None:weight_decay=0.0,plot:margin=None:weight_decay=0.0:lr=0.001,plot:weight_decay=0.0:lr=0.001,plot:margin=None:weight_decay=0.001,plot:weight_decay=0.001,plot:weight_decay=0.001:margin=1,plot:weight_decay=0.001:decide_with=selected,plot:weight_decay=0.001:clone_steps=50,plot:weight_decay=0.01,plot,plot:decide_with=selected,plot:weight_decay=0.0:decide_with=selected
+## The PLOT study's screen (docs/RESULTS.md): the variants on seeds 100-101, which no reported
+## table uses, so that the default is not chosen on the seeds it is judged on. Reward only (no
+## regret baseline); the same cells as `experiment --first-seed 100 --seeds 2`.
+STUDY_POLICIES ?= greedy,greedy:lr=0.001,greedy:weight_decay=0.0001,greedy:weight_decay=0.001,plot,plot:margin=4,plot:margin=2,plot:margin=2:decide_with=selected,plot:margin=2:weight_decay=0.0:decide_with=selected,plot:margin=None:weight_decay=0.0,plot:margin=None:weight_decay=0.0:lr=0.001,plot:margin=2:weight_decay=0.0:lr=0.001,plot:margin=None:weight_decay=0.001,plot:margin=2:weight_decay=0.001,plot:margin=1:weight_decay=0.001,plot:margin=2:weight_decay=0.001:decide_with=selected,plot:margin=2:weight_decay=0.001:clone_steps=50,plot:margin=2:weight_decay=0.01
 study: $(DEV)
-	$(PY) -m simulator experiment --datasets adult,bank,mnist --seeds 2 --first-seed 100 \
-		--steps 2000 --batch 32 --policies $(STUDY_POLICIES) --out runs/study
+	$(PY) bench/plot_screen.py --datasets adult,bank,mnist --seeds 100,101 --steps 2000 \
+		--policies $(STUDY_POLICIES) --out runs/study/screen.jsonl
 
 ## The kept recheck: the current code makes the kept grid's decisions bit for bit.
 recheck: $(DEV)

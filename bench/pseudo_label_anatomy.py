@@ -21,16 +21,19 @@ from tqdm import tqdm
 
 from service.policies import make_policy
 from simulator.datasets import load_dataset
+from simulator.specs import parse_policy
 
 BUCKETS = [-np.inf, -20, -10, -5, -2, -1, 0]
 
 
-def anatomy(algorithm: str, dataset_name: str, steps: int, seed: int) -> list[str]:
+def anatomy(spec: str, dataset_name: str, steps: int, seed: int) -> list[str]:
+    """The table's rows for one policy spec (``algorithm[:name=value...]``)."""
     dataset = load_dataset(dataset_name)
-    policy = make_policy(algorithm, dataset.n_features, seed=seed)
+    algorithm, params = parse_policy(spec, {})
+    policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
     rng = np.random.default_rng(seed)
     logits, labels, accepted = [], [], []
-    for _ in tqdm(range(steps), desc=algorithm, leave=False):
+    for _ in tqdm(range(steps), desc=spec, leave=False):
         rows = rng.integers(0, len(dataset.y), size=32)
         X = dataset.X[rows]
         decisions = policy.decide(X)
@@ -49,10 +52,10 @@ def anatomy(algorithm: str, dataset_name: str, steps: int, seed: int) -> list[st
             inside = (f >= low) & (f < high) & (y == label)
             rate = f"{a[inside].mean():.2f}" if inside.any() else "-"
             cells.append(f"{int(inside.sum())} | {rate}")
-        lines.append(f"| {algorithm} | [{low:g}, {high:g}) | {' | '.join(cells)} |")
+        lines.append(f"| {spec} | [{low:g}, {high:g}) | {' | '.join(cells)} |")
     rates = [a[y == label].mean() if (y == label).any() else float("nan") for label in (1, 0)]
     lines.append(
-        f"| {algorithm} | all | {int((y == 1).sum())} | {rates[0]:.2f} | "
+        f"| {spec} | all | {int((y == 1).sum())} | {rates[0]:.2f} | "
         f"{int((y == 0).sum())} | {rates[1]:.2f} |"
     )
     return lines
@@ -69,8 +72,8 @@ def main() -> None:
     print(f"{args.dataset}, T = {args.steps}, seed {args.seed}: pseudo-labelled applicants")
     print("| policy | base logit | repayers | accepted | defaulters | accepted |")
     print("|---|---|---|---|---|---|")
-    for algorithm in args.policies.split(","):
-        print("\n".join(anatomy(algorithm, args.dataset, args.steps, args.seed)))
+    for spec in args.policies.split(","):
+        print("\n".join(anatomy(spec, args.dataset, args.steps, args.seed)), flush=True)
 
 
 if __name__ == "__main__":

@@ -158,11 +158,23 @@ def write_report(records: list[dict[str, Any]], out: Path, title: str, command: 
     text += [summary_table(records), "Best variant per algorithm:", "", best_of_grid(records)]
     (out / "summary.md").write_text("\n".join(text))
     plot_regret(records, out / "regret.png")
+    plot_reward(records, out / "reward.png")
     plot_pseudo_labels(records, out / "pseudo_labels.png")
 
 
 def plot_regret(records: list[dict[str, Any]], path: Path) -> None:
     """Cumulative regret against batches, mean with ±1 std shaded (paper Fig. 1, top)."""
+    plot_curves(records, path, "regret_curve", "cumulative regret")
+
+
+def plot_reward(records: list[dict[str, Any]], path: Path) -> None:
+    """Cumulative reward (+1 repaid, -1 default, 0 reject) against batches, mean ± 1 std."""
+    plot_curves(records, path, "reward_curve", "cumulative reward")
+
+
+def plot_curves(records: list[dict[str, Any]], path: Path, key: str, ylabel: str) -> None:
+    """One panel per data set: the records' ``key`` curves by policy, mean with ±1 std shaded;
+    PLOT's policies drawn thicker."""
     groups = group_runs(records)
     datasets = list(dict.fromkeys(d for d, _ in groups))
     fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 3.8), squeeze=False)
@@ -172,13 +184,14 @@ def plot_regret(records: list[dict[str, Any]], path: Path) -> None:
         for (d, policy), runs in groups.items():
             if d != dataset:
                 continue
-            length = min(len(r["regret_curve"]) for r in runs)
-            curves = np.array([r["regret_curve"][:length] for r in runs])
+            length = min(len(r[key]) for r in runs)
+            curves = np.array([r[key][:length] for r in runs])
             mean, std = curves.mean(0), curves.std(0)
             t = np.arange(1, length + 1)
-            (line,) = ax.plot(t, mean, label=policy, lw=2 if runs[0]["algorithm"] == "plot" else 1)
+            width = 2 if runs[0]["algorithm"].startswith("plot") else 1
+            (line,) = ax.plot(t, mean, label=policy, lw=width)
             ax.fill_between(t, mean - std, mean + std, alpha=0.2, color=line.get_color())
-        ax.set(title=dataset, xlabel="batch", ylabel="cumulative regret")
+        ax.set(title=dataset, xlabel="batch", ylabel=ylabel)
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -62,7 +62,7 @@ def test_experiment_grid_writes_records_table_and_plots(tmp_path):
     assert all(line["params"].get("steps") == 10 for line in lines)
     summary = (out / "summary.md").read_text()
     assert "| synthetic | plot:decide_with=selected | 2 |" in summary
-    for picture in ("regret.png", "pseudo_labels.png", "xor_boundary.png"):
+    for picture in ("regret.png", "reward.png", "pseudo_labels.png", "xor_boundary.png"):
         assert (out / picture).stat().st_size > 10_000
 
 
