@@ -5,8 +5,9 @@
 
 Rows: the project's trainer (hand-written gradients, fused Adam), the same without the fused
 Adam kernel, and a plain torch loop (nn.Sequential + autograd + torch.optim.Adam), all at the
-authors' budget of 100 base and 800 clone Adam steps of minibatch 32. Features are Adult's
-(d = 108) when PLOT_DATA_DIR holds it, else Gaussian noise of the same width.
+authors' budget of 100 base and 800 clone Adam steps of minibatch 32 (``plot_paper``); the
+last row is PLOT's default (100 clone steps; with its margin a batch may have no pseudo point).
+Features are Adult's (d = 108) when PLOT_DATA_DIR holds it, else Gaussian noise of that width.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import torch
 from service.policies import PLOT
 from service.policies import trainer as trainer_module
 from service.policies.network import MLP
+from service.policies.plot_paper import PaperPLOT
 
 
 class PlainTorchTrainer:
@@ -99,17 +101,18 @@ def main() -> None:
     print("|---|---|---|---|---|")
     fused = trainer_module._fused_adam
     variants = [
-        ("hand-written gradients + fused Adam (the project's)", fused, False),
-        ("hand-written gradients + in-place Adam ops", None, False),
-        ("plain torch: autograd + torch.optim.Adam", fused, True),
+        ("hand-written gradients + fused Adam (the project's)", fused, False, PaperPLOT),
+        ("hand-written gradients + in-place Adam ops", None, False, PaperPLOT),
+        ("plain torch: autograd + torch.optim.Adam", fused, True, PaperPLOT),
+        ("the project's, PLOT's default (100 clone steps, margin 6)", fused, False, PLOT),
     ]
-    for name, adam_kernel, plain in variants:
+    for name, adam_kernel, plain, policy_class in variants:
         trainer_module._fused_adam = adam_kernel
         for n_labelled in (1_000, 10_000, 60_000):
             # epsilon = 1: the clone is trained every batch (the worst case, and the timed one)
-            policy = PLOT(X.shape[1], epsilon=1.0, seed=0)
+            policy = policy_class(X.shape[1], epsilon=1.0, seed=0)
             if plain:
-                policy._trainer = PlainTorchTrainer()
+                policy._trainer = policy._clone_trainer = PlainTorchTrainer()
             rows = rng.integers(0, len(X), size=n_labelled)
             policy.learn(X[rows], y[rows])
             repeats = max(3, args.repeats // 6) if plain else args.repeats
@@ -135,15 +138,15 @@ def regret_check(seeds: int = 3, steps: int = 200) -> None:
 
     adult = load_dataset("adult")
     baseline = fit_baseline(adult)
-    print(f"\nregret on adult, T = {steps}, B = 32, PLOT defaults, seeds 0..{seeds - 1}\n")
+    print(f"\nregret on adult, T = {steps}, B = 32, plot_paper, seeds 0..{seeds - 1}\n")
     print("| trainer | regret per seed | mean |")
     print("|---|---|---|")
     for trainer in ("fast", "plain torch"):
         regrets = []
         for seed in range(seeds):
-            policy = PLOT(adult.n_features, seed=seed)
+            policy = PaperPLOT(adult.n_features, seed=seed)
             if trainer != "fast":
-                policy._trainer = PlainTorchTrainer()
+                policy._trainer = policy._clone_trainer = PlainTorchTrainer()
             record = run_episode(LocalClient(policy), adult, baseline, Episode(steps, 32, seed))
             regrets.append(record["regret"])
         print(

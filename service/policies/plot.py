@@ -9,6 +9,7 @@ import torch
 
 from service.policies.base import Decisions, Policy
 from service.policies.network import MLP
+from service.policies.trainer import Trainer
 
 
 class PLOT(Policy):
@@ -48,6 +49,9 @@ class PLOT(Policy):
     margin
         ``kappa`` (6): only base rejects with logit ``>= -kappa`` (base probability of repayment
         ``>= sigmoid(-6) = 0.25%``) may be pseudo-labelled; None: every base reject (the paper).
+    clone_weight_decay
+        L2 penalty of the clone's training; None: the base model's ``weight_decay``. A stronger
+        one keeps the clone from memorising a pseudo point its labelled neighbours contradict.
     decide_with
         ``"clone"``: the clone decides the whole batch (Algorithm 1). ``"selected"``: the clone
         decides only the pseudo-labelled points and the base model the others (the authors' code).
@@ -99,6 +103,7 @@ class PLOT(Policy):
         clone_steps: int | None = 100,
         decide_with: str = "clone",
         margin: float | None = 6.0,
+        clone_weight_decay: float | None = None,
         weight_schedule: str = "constant",
         tau: float = 0.5,
         delta: float = 0.1,
@@ -121,6 +126,10 @@ class PLOT(Policy):
             raise ValueError("weight and radius must be positive")
         if margin is not None and not (0 < margin < math.inf):
             raise ValueError(f"margin must be a positive finite number or None, got {margin}")
+        if clone_weight_decay is not None and not (0 <= clone_weight_decay < math.inf):
+            raise ValueError(
+                f"clone_weight_decay must be finite and >= 0, got {clone_weight_decay}"
+            )
         super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
         self.epsilon = epsilon
         self.weight = weight
@@ -128,10 +137,17 @@ class PLOT(Policy):
         self.clone_steps = clone_steps
         self.decide_with = decide_with
         self.margin = margin
+        self.clone_weight_decay = clone_weight_decay
         self.weight_schedule = weight_schedule
         self.tau = tau
         self.delta = delta
         self._optimistic_model = self._model
+        # the clone's own L2, so that one pseudo point cannot simply be memorised
+        self._clone_trainer = (
+            self._trainer
+            if clone_weight_decay is None
+            else Trainer(lr=lr, batch_size=batch_size, weight_decay=clone_weight_decay)
+        )
 
     def _decide(self, X: torch.Tensor) -> Decisions:
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide)
@@ -161,7 +177,7 @@ class PLOT(Policy):
         weighted = self.weight_schedule == "theorem" or self.weight != 1.0
         steps = 8 * self.steps if self.clone_steps is None else self.clone_steps
         with self._buffer.staged(pseudo_X, 1.0, weights) as pseudo_rows:
-            self._trainer.fit(
+            self._clone_trainer.fit(
                 clone,
                 self._buffer.X,
                 self._buffer.y,
