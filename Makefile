@@ -90,7 +90,7 @@ grid-incumbent: $(DEV)
 ## The PLOT study's screen (docs/RESULTS.md): the variants on seeds 100-101, which no reported
 ## table uses, so that the default is not chosen on the seeds it is judged on. Reward only (no
 ## regret baseline); the same cells as `experiment --first-seed 100 --seeds 2`.
-STUDY_POLICIES ?= greedy,greedy:lr=0.001,greedy:weight_decay=0.0001,greedy:weight_decay=0.001,plot,plot:margin=4,plot:margin=2,plot:margin=2:decide_with=selected,plot:margin=2:weight_decay=0.0:decide_with=selected,plot:margin=None:weight_decay=0.0,plot:margin=None:weight_decay=0.0:lr=0.001,plot:margin=2:weight_decay=0.0:lr=0.001,plot:margin=None:weight_decay=0.001,plot:margin=2:weight_decay=0.001,plot:margin=1:weight_decay=0.001,plot:margin=2:weight_decay=0.001:decide_with=selected,plot:margin=2:weight_decay=0.001:clone_steps=50,plot:margin=2:weight_decay=0.01
+STUDY_POLICIES ?= greedy,greedy:lr=0.001,greedy:weight_decay=0.0001,greedy:weight_decay=0.001,plot,plot:margin=4,plot:margin=2,plot:margin=2:decide_with=selected,plot:margin=2:weight_decay=0.0:decide_with=selected,plot:margin=None:weight_decay=0.0,plot:margin=None:weight_decay=0.0:lr=0.001,plot:margin=2:weight_decay=0.0:lr=0.001,plot:margin=None:weight_decay=0.001,plot:margin=2:weight_decay=0.001,plot:margin=1:weight_decay=0.001,plot:margin=2:weight_decay=0.001:decide_with=selected,plot:margin=2:weight_decay=0.001:clone_steps=50,plot:margin=2:weight_decay=0.01,plot:clone_weight_decay=0.01,plot:clone_weight_decay=0.01:decide_with=selected
 study: $(DEV)
 	$(PY) bench/plot_screen.py --datasets adult,bank,mnist --seeds 100,101 --steps 2000 \
 		--policies $(STUDY_POLICIES) --out runs/study/screen.jsonl
