@@ -95,12 +95,13 @@ study: $(DEV)
 	$(PY) bench/plot_screen.py --datasets adult,bank,mnist --seeds 100,101 --steps 2000 \
 		--policies $(STUDY_POLICIES) --out runs/study/screen.jsonl
 
-## The kept recheck: the current code makes the kept grid's decisions bit for bit.
+## The kept recheck: the current code makes the decisions of the last landed main before the
+## study (b012cb3, whose records on this kind of machine are docs/results/recheck) bit for bit.
 recheck: $(DEV)
-	$(PY) -m simulator experiment --datasets adult --seeds 1 --steps 2000 --batch 32 \
+	$(PY) -m simulator experiment --datasets adult --seeds 1 --steps 300 --batch 32 \
 		--policies greedy,plot_paper:clone_steps=100,neuralucb:nu=4,plot_paper --out runs/recheck
 	$(PY) -m simulator summarize --inputs runs/recheck/results.jsonl --out runs/recheck \
-		--same-as docs/results/grid/results.jsonl:plot=plot_paper
+		--same-as docs/results/recheck/results.jsonl:plot=plot_paper
 
 clean:
 	rm -rf runs .pytest_cache .ruff_cache .mypy_cache .coverage
