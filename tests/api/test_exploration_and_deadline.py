@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 from api_helpers import create_policy, decide, feedback, table_counts
 
-LEARNING = {"epsilon": 1.0, "steps": 30, "clone_steps": 60, "lr": 0.05, "seed": 2}
+# every base reject is pseudo-labelled (no margin), so a policy that has learnt to reject
+# everyone still explores: what the budget has to cap
+LEARNING = {"epsilon": 1.0, "margin": None, "steps": 30, "clone_steps": 60, "lr": 0.05, "seed": 2}
 
 
 def test_exploration_budget_is_respected(client):
