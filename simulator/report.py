@@ -182,7 +182,8 @@ def plot_curves(records: list[dict[str, Any]], path: Path, key: str, ylabel: str
         # tab20: the grid has more variants than the default ten colours
         ax.set_prop_cycle(color=plt.cm.tab20.colors)  # type: ignore[attr-defined]  # a ListedColormap
         for (d, policy), runs in groups.items():
-            if d != dataset:
+            runs = [r for r in runs if key in r]  # records of older versions may lack a curve
+            if d != dataset or not runs:
                 continue
             length = min(len(r[key]) for r in runs)
             curves = np.array([r[key][:length] for r in runs])
