@@ -42,22 +42,31 @@ def http(tmp_path, single_threaded_torch):
         yield client
 
 
+def play_both(http, algorithm, params, dataset, baseline, episode, **create):
+    """The same episode in process and over HTTP; both clients' decisions are compared."""
+    policy = make_policy(algorithm, dataset.n_features, **params)
+    local = RecordingClient(LocalClient(policy, max_exploratory=create.get("max_exploratory")))
+    remote = RecordingClient(
+        HttpClient.create(http, algorithm, params, dataset.n_features, **create)
+    )
+    local_record = run_episode(local, dataset, baseline, episode)
+    remote_record = run_episode(remote, dataset, baseline, episode)
+    for ours, theirs in zip(local.decisions, remote.decisions, strict=True):
+        np.testing.assert_array_equal(ours.accept, theirs.accept)
+        np.testing.assert_array_equal(ours.pseudo_labelled, theirs.pseudo_labelled)
+        np.testing.assert_allclose(ours.p_decide, theirs.p_decide, rtol=0, atol=1e-12)
+    return local, remote, local_record, remote_record
+
+
 @pytest.mark.parametrize("algorithm", ["plot", "neuralucb"])
 @pytest.mark.parametrize("delay", ["0", "geometric:3"])
 def test_http_replay_makes_the_in_process_decisions(algorithm, delay, synthetic, http):
     dataset, baseline = synthetic
     episode = Episode(steps=25, batch=16, seed=3, delay=delay)
     params = {"seed": 3, **PARAMS[algorithm]}
-
-    local = RecordingClient(LocalClient(make_policy(algorithm, dataset.n_features, **params)))
-    remote = RecordingClient(HttpClient.create(http, algorithm, params, dataset.n_features))
-    local_record = run_episode(local, dataset, baseline, episode)
-    remote_record = run_episode(remote, dataset, baseline, episode)
-
-    for ours, theirs in zip(local.decisions, remote.decisions, strict=True):
-        np.testing.assert_array_equal(ours.accept, theirs.accept)
-        np.testing.assert_array_equal(ours.pseudo_labelled, theirs.pseudo_labelled)
-        np.testing.assert_allclose(ours.p_decide, theirs.p_decide, rtol=0, atol=1e-12)
+    local, _, local_record, remote_record = play_both(
+        http, algorithm, params, dataset, baseline, episode
+    )
     for key in ("regret_curve", "reward", "pseudo_labelled_pos", "pseudo_labelled_neg"):
         assert local_record[key] == remote_record[key], key
     assert sum(d.accept.sum() for d in local.decisions) > 0
@@ -67,16 +76,8 @@ def test_http_replay_matches_with_an_exploration_budget(synthetic, http):
     dataset, baseline = synthetic
     episode = Episode(steps=15, batch=16, seed=1)
     params = {"seed": 1, **PARAMS["plot"], "epsilon": 0.8}
-    local_client = LocalClient(make_policy("plot", dataset.n_features, **params), max_exploratory=1)
-    local = RecordingClient(local_client)
-    remote = RecordingClient(
-        HttpClient.create(http, "plot", params, dataset.n_features, max_exploratory=1)
-    )
-    run_episode(local, dataset, baseline, episode)
-    run_episode(remote, dataset, baseline, episode)
-    for ours, theirs in zip(local.decisions, remote.decisions, strict=True):
-        np.testing.assert_array_equal(ours.accept, theirs.accept)
-        assert theirs.exploratory.sum() <= 1
+    _, remote, _, _ = play_both(http, "plot", params, dataset, baseline, episode, max_exploratory=1)
+    assert all(d.exploratory.sum() <= 1 for d in remote.decisions)
 
 
 @pytest.mark.parametrize("algorithm", ["plot", "greedy"])
@@ -87,15 +88,9 @@ def test_http_replay_matches_with_an_incumbent_start(algorithm, http):
     baseline = fit_baseline(dataset, steps=300)
     episode = Episode(steps=12, batch=16, seed=2, start="incumbent", history=500)
     params = {"seed": 2, **PARAMS["plot"]} if algorithm == "plot" else {"seed": 2, "steps": 20}
-
-    local = RecordingClient(LocalClient(make_policy(algorithm, dataset.n_features, **params)))
-    remote = RecordingClient(HttpClient.create(http, algorithm, params, dataset.n_features))
-    local_record = run_episode(local, dataset, baseline, episode)
-    remote_record = run_episode(remote, dataset, baseline, episode)
-
-    for ours, theirs in zip(local.decisions, remote.decisions, strict=True):
-        np.testing.assert_array_equal(ours.accept, theirs.accept)
-        np.testing.assert_allclose(ours.p_decide, theirs.p_decide, rtol=0, atol=1e-12)
+    _, remote, local_record, remote_record = play_both(
+        http, algorithm, params, dataset, baseline, episode
+    )
     for key in ("regret_curve", "reward", "accept_rate_incumbent_rejects", "incumbent_reward"):
         assert local_record[key] == remote_record[key], key
     # no accept-all first batch: the first decide already used a trained model
