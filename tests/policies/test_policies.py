@@ -7,7 +7,7 @@ import copy
 import numpy as np
 import pytest
 import torch
-from policy_helpers import SMALL, SMALL_BY_ALGORITHM
+from policy_helpers import SMALL, SMALL_BY_ALGORITHM, play_batches
 
 from service.policies import PLOT, POLICIES, Decisions, limit_exploration, make_policy
 from service.policies.egreedy import EpsilonGreedy
@@ -15,15 +15,7 @@ from service.policies.egreedy import EpsilonGreedy
 
 def play(policy, X, y, batches: int, batch: int = 16, seed: int = 0) -> list[Decisions]:
     """Decide i.i.d. batches and teach the policy the labels of the accepted rows."""
-    rng = np.random.default_rng(seed)
-    history = []
-    for _ in range(batches):
-        rows = rng.integers(0, len(X), size=batch)
-        decisions = policy.decide(X[rows])
-        accepted = rows[decisions.accept]
-        policy.learn(X[accepted], y[accepted])
-        history.append(decisions)
-    return history
+    return [decisions for _, decisions in play_batches(policy, X, y, batches, batch, seed)]
 
 
 @pytest.mark.parametrize("algorithm", sorted(POLICIES))

@@ -14,22 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import vowpalwabbit  # noqa: F401 - fail loudly when the [peers] extra is missing
+from policy_helpers import play_batches
 
 from service.policies import ALGORITHMS, PEERS, POLICIES, Policy, make_policy
 from simulator import experiment
-
-
-def play(policy, X, y, batches, batch=32, seed=0):
-    """Decide i.i.d. batches; teach the policy the labels of the accepted rows only."""
-    rng = np.random.default_rng(seed)
-    history = []
-    for _ in range(batches):
-        rows = rng.integers(0, len(X), size=batch)
-        decisions = policy.decide(X[rows])
-        accepted = rows[decisions.accept]
-        policy.learn(X[accepted], y[accepted])
-        history.append((rows, decisions))
-    return history
 
 
 class RecordingVW:
@@ -69,7 +57,7 @@ def test_registered_for_the_simulator_not_the_server(algorithm):
 def test_squarecb_learns_a_separable_problem(two_blobs):
     X, y = two_blobs
     policy = make_policy("vw_squarecb", 3, seed=0)
-    history = play(policy, X, y, 40)
+    history = play_batches(policy, X, y, 40, batch=32)
     rows = np.concatenate([r for r, _ in history[-15:]])
     accept = np.concatenate([d.accept for _, d in history[-15:]])
     rate_pos, rate_neg = accept[y[rows] == 1].mean(), accept[y[rows] == 0].mean()
@@ -81,7 +69,7 @@ def test_squarecb_learns_a_separable_problem(two_blobs):
 @pytest.mark.parametrize("algorithm", sorted(PEERS))
 def test_seeded_runs_are_reproducible_bit_for_bit(algorithm, two_blobs):
     X, y = two_blobs
-    runs = [play(make_policy(algorithm, 3, seed=s), X, y, 12) for s in (4, 4, 5)]
+    runs = [play_batches(make_policy(algorithm, 3, seed=s), X, y, 12, batch=32) for s in (4, 4, 5)]
     for (_, a), (_, b) in zip(runs[0], runs[1], strict=True):
         for field in ("accept", "p_base", "p_decide", "exploratory"):
             np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
