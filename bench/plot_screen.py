@@ -5,9 +5,10 @@
     python bench/plot_screen.py --table runs/screen.jsonl
 
 The PLOT study of docs/RESULTS.md chose PLOT's defaults with this on seeds 100-101, which no
-reported table uses. A run here is the experiment runner's run (same episode, seeds and policy)
-without the full-data baseline, whose regret the screen does not need, so its reward equals that
-of ``python -m simulator experiment --first-seed 100 ...`` (``make study``) for the same cell.
+reported table uses. A run here is the experiment runner's own run
+(``simulator.runs.run_in_process``) without the full-data baseline, whose regret the screen
+does not need, so its reward equals that of ``python -m simulator experiment --first-seed 100``
+for the same cell.
 """
 
 from __future__ import annotations
@@ -27,23 +28,19 @@ Job = tuple[str, str, int, int, str]  # data set, policy spec, seed, T, start
 
 
 def run(job: Job) -> dict[str, Any]:
-    """One cell, in a worker process with one torch thread (as the experiment runner)."""
-    from service.policies import make_policy
+    """One cell: the experiment runner's run (``simulator.runs.run_in_process``) with a baseline
+    that accepts no one, since the screen does not read regret. One torch thread, as there."""
     from simulator.baseline import Baseline
-    from simulator.clients import LocalClient
     from simulator.datasets import load_dataset
-    from simulator.protocol import Episode, run_episode
+    from simulator.runs import Args, Run, run_in_process
     from simulator.specs import parse_policy
 
     torch.set_num_threads(1)
     dataset_name, spec, seed, steps, start = job
-    dataset = load_dataset(dataset_name)
     algorithm, params = parse_policy(spec, {})
-    policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
-    no_baseline = Baseline(np.zeros(len(dataset.y), bool), 0.0)  # regret is not screened
-    record = run_episode(
-        LocalClient(policy), dataset, no_baseline, Episode(steps, 32, seed, start=start)
-    )
+    no_baseline = Baseline(np.zeros(len(load_dataset(dataset_name).y), bool), 0.0)
+    args = Args(datasets=dataset_name, steps=steps, batch=32, start=start)
+    record = run_in_process((args, Run(dataset_name, no_baseline, spec, algorithm, params, seed)))
     keep = (
         "reward",
         "accept_rate",
