@@ -71,9 +71,9 @@ class PLOT(Policy):
     The defaults (100 clone steps, ``kappa = 6``, weight decay 1e-4, the clone deciding) were
     chosen on seeds 100 and 101 (docs/RESULTS.md, "The PLOT study"), one setting for every data
     set, and so that PLOT still escapes the XOR trap that holds greedy (a tighter margin,
-    ``kappa = 2`` or 4, leaves it trapped on some seeds: the repayers it has never seen sit far
+    ``kappa = 2``, leaves it trapped on some seeds: the repayers it has never seen sit far
     below the boundary). Why these: without weight decay the base network's logits run off to
-    -40 and beyond on data it has memorised, so "how far from the boundary" means nothing, and an
+    below -20 on data it has memorised, so "how far from the boundary" means nothing, and an
     800-step clone memorises any single pseudo point whatever its neighbours say: the optimism
     lends to pseudo-labelled defaulters nearly as often as to repayers. A light L2 keeps the
     logits on a scale where ``kappa`` means a probability, and the margin spends no exploration
