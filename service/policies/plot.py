@@ -18,7 +18,8 @@ class PLOT(Policy):
     Each batch ``B_t``, after the base model ``theta_t`` has been fitted on the labelled data
     ``D_t`` (true labels only):
 
-    1. toss a coin ``q_j ~ Bernoulli(epsilon)`` per applicant;
+    1. toss a coin ``q_j ~ Bernoulli(epsilon_j)`` per applicant (``epsilon_j = epsilon`` in the
+       paper; see ``coin``);
     2. pseudo set ``B~_t = {x_j : q_j = 1 and -kappa <= f_theta_t(x_j) < 0}`` (coin and base
        rejects, within a margin ``kappa`` of the boundary in logit space; ``kappa = inf`` is the
        paper);
@@ -39,6 +40,17 @@ class PLOT(Policy):
     ----------
     epsilon
         Probability of the coin (0.1).
+    coin
+        How the coin's probability is set. ``"constant"``: ``epsilon`` (the paper).
+        ``"decay"``: ``epsilon / sqrt(t)``, ``t`` the batch's index (1 for the first batch with a
+        model). ``"gap"``: SquareCB's probability of the action the model does not prefer
+        (Foster and Rakhlin 2020, with K = 2 actions), ``1 / (2 + gamma_t |2 p_j - 1|)`` for a
+        base reject with base probability of repayment ``p_j``, ``gamma_t = gamma sqrt(t)``,
+        ``t`` the applicants decided so far (VW's count); ``epsilon`` is then unused. Its gap
+        ``|2 p - 1|`` is the expected reward given up by lending instead of rejecting, so rejects
+        far from the boundary are almost never tried and exploration fades as ``t`` grows.
+    gamma
+        ``gamma`` of ``coin="gap"`` (10, VW's ``--gamma_scale`` default, as ``vw_squarecb``).
     weight
         ``W``, the pseudo-label weight with ``weight_schedule="constant"`` (1).
     radius
@@ -62,6 +74,12 @@ class PLOT(Policy):
         labelled positives within ``R`` of it and ``t`` the number of applicants decided so far.
     tau, delta
         The margin and confidence of the theorem schedule.
+    prior
+        ``lambda`` of a fixed Gaussian prior on the weights (0: none): every fit, the base
+        model's and the clone's, adds ``lambda / n`` to its L2, ``n`` the rows it trains on (the
+        MAP estimate, see :class:`~service.policies.trainer.Trainer`). Strong regularisation
+        while labels are scarce, fading as they accumulate; with ``weight_decay=0`` it is the
+        whole penalty.
     hidden, lr, steps, batch_size, seed, weight_decay
         The base network and its training, as in :class:`~service.policies.base.Policy`;
         ``weight_decay`` defaults to 1e-4 here (0 for the other policies).
@@ -107,6 +125,9 @@ class PLOT(Policy):
         weight_schedule: str = "constant",
         tau: float = 0.5,
         delta: float = 0.1,
+        coin: str = "constant",
+        gamma: float = 10.0,
+        prior: float = 0.0,
         hidden: int = 40,
         lr: float = 0.01,
         steps: int = 100,
@@ -120,6 +141,12 @@ class PLOT(Policy):
             raise ValueError(
                 f"weight_schedule must be 'constant' or 'theorem', got {weight_schedule!r}"
             )
+        if coin not in ("constant", "decay", "gap"):
+            raise ValueError(f"coin must be 'constant', 'decay' or 'gap', got {coin!r}")
+        if not (0 < gamma < math.inf):
+            raise ValueError(f"gamma must be a positive finite number, got {gamma}")
+        if not (0 <= prior < math.inf):
+            raise ValueError(f"prior must be finite and >= 0, got {prior}")
         if not 0 <= epsilon <= 1:
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
         if weight <= 0 or (radius is not None and radius <= 0):
@@ -141,19 +168,26 @@ class PLOT(Policy):
         self.weight_schedule = weight_schedule
         self.tau = tau
         self.delta = delta
+        self.coin = coin
+        self.gamma = gamma
+        self.prior = prior
         self._optimistic_model = self._model
+        if prior:  # the base model's fits are MAP estimates under the prior
+            self._trainer = Trainer(
+                lr=lr, batch_size=batch_size, weight_decay=weight_decay, prior=prior
+            )
         # the clone's own L2, so that one pseudo point cannot simply be memorised
         self._clone_trainer = (
             self._trainer
             if clone_weight_decay is None
-            else Trainer(lr=lr, batch_size=batch_size, weight_decay=clone_weight_decay)
+            else Trainer(lr=lr, batch_size=batch_size, weight_decay=clone_weight_decay, prior=prior)
         )
 
     def _decide(self, X: torch.Tensor) -> Decisions:
-        # 1. the base model theta_t has just been fitted on D_t (Policy.decide)
+        # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
         base_logits = self._model.logits(X)
+        coin = torch.from_numpy(self._rng.random(len(X)) < self._coin_probability(base_logits))
         # 2. pseudo set: coin-selected base rejects (within the margin of the boundary)
-        coin = torch.from_numpy(self._rng.random(len(X)) < self.epsilon)
         pseudo = coin & (base_logits < 0)
         if self.margin is not None:
             pseudo &= base_logits >= -self.margin
@@ -167,6 +201,16 @@ class PLOT(Policy):
         if self.decide_with == "selected":
             clone_logits = torch.where(pseudo, clone_logits, base_logits)
         return Decisions.from_logits(base_logits, clone_logits, pseudo)
+
+    def _coin_probability(self, base_logits: torch.Tensor) -> float | np.ndarray:
+        """``epsilon_j``, the probability of each applicant's coin (see ``coin``)."""
+        if self.coin == "constant":
+            return self.epsilon
+        if self.coin == "decay":
+            return self.epsilon / math.sqrt(max(self._n_batches, 1))
+        gamma_t = self.gamma * math.sqrt(max(self._n_decided, 1))
+        gap = (2 * torch.sigmoid(base_logits.double()) - 1).abs().numpy()
+        return 1 / (2 + gamma_t * gap)
 
     def _optimistic_clone(self, pseudo_X: torch.Tensor) -> MLP:
         """Copy the base model and train the copy on ``D_t(R)`` plus ``(x, 1)`` for each pseudo

@@ -46,6 +46,12 @@ class Trainer:
         L2 penalty ``lambda`` added to the gradient, ``g <- g + lambda theta``, as
         ``torch.optim.Adam(weight_decay=...)`` does (0: none, the authors' setting). It keeps the
         network's logits from running off to +-infinity on data it can memorise.
+    prior
+        ``lambda`` of a fixed Gaussian prior ``theta ~ N(0, I / lambda)`` (0: none). The MAP
+        objective ``sum_i w_i BCE_i + (lambda / 2) |theta|^2``, divided by the ``n`` rows of a
+        call so that its minibatch estimate is the loss above, is an L2 of ``lambda / n``: each
+        call adds ``lambda / len(rows)`` to ``weight_decay``. Strong while the rows are few,
+        fading as they accumulate.
 
     Examples
     --------
@@ -72,12 +78,14 @@ class Trainer:
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
         weight_decay: float = 0.0,
+        prior: float = 0.0,
     ):
         self.lr = lr
         self.batch_size = batch_size
         self.betas = betas
         self.eps = eps
         self.weight_decay = weight_decay
+        self.prior = prior
 
     @torch.no_grad()
     def fit(
@@ -111,6 +119,10 @@ class Trainer:
         if steps <= 0:
             return
         m, (beta1, beta2) = self.batch_size, self.betas
+        # the L2 of this call: the constant one, plus the fixed prior's lambda / n
+        weight_decay = (
+            self.weight_decay + self.prior / len(rows) if self.prior else self.weight_decay
+        )
 
         d, h = net.n_features, net.hidden
         theta = net.theta
@@ -160,15 +172,15 @@ class Trainer:
                     lr=self.lr,
                     beta1=beta1,
                     beta2=beta2,
-                    weight_decay=self.weight_decay,
+                    weight_decay=weight_decay,
                     eps=self.eps,
                     amsgrad=False,
                     maximize=False,
                 )
             else:
                 t = step + 1
-                if self.weight_decay:
-                    grad.add_(theta, alpha=self.weight_decay)
+                if weight_decay:
+                    grad.add_(theta, alpha=weight_decay)
                 exp_avg.lerp_(grad, 1 - beta1)
                 exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
                 torch.sqrt(exp_avg_sq, out=denom).div_((1 - beta2**t) ** 0.5).add_(self.eps)

@@ -11,6 +11,8 @@ import torch
 from policy_helpers import SMALL
 
 from service.policies import PLOT, make_policy
+from service.policies.network import MLP
+from service.policies.trainer import Trainer
 
 
 def _labelled_plot(**params) -> tuple[PLOT, torch.Tensor]:
@@ -121,3 +123,102 @@ def test_neural_linucb_bonus_is_alpha_times_the_design_width(alpha):
 
 def _logit(p: np.ndarray) -> np.ndarray:
     return np.log(p) - np.log1p(-p)
+
+
+# -- round 2's parameters: each test fails if its parameter is ignored -----------------------
+
+
+def test_trainer_prior_is_an_l2_of_lambda_over_the_rows_trained_on():
+    """``prior=lambda`` on ``n`` rows is the constant L2 ``weight_decay + lambda / n``, bit for
+    bit, and not the constant one alone."""
+    rng = np.random.default_rng(0)
+    X = torch.from_numpy(rng.standard_normal((80, 2)).astype(np.float32))
+    y = (X[:, 0] > 0).float()
+    rows = np.arange(50)
+    fitted = {}
+    for name, trainer in {
+        "prior": Trainer(lr=0.05, weight_decay=1e-4, prior=2.0),
+        "l2": Trainer(lr=0.05, weight_decay=1e-4 + 2.0 / 50),
+        "constant": Trainer(lr=0.05, weight_decay=1e-4),
+    }.items():
+        net = MLP(2, 8, np.random.default_rng(1))
+        trainer.fit(net, X, y, rows, 40, np.random.default_rng(2))
+        fitted[name] = net.theta
+    assert torch.equal(fitted["prior"], fitted["l2"])
+    assert not torch.equal(fitted["prior"], fitted["constant"])
+
+
+def test_plot_prior_reaches_the_base_model_and_the_clone():
+    """PLOT's ``prior`` is in the base model's fit (lambda / labelled count) and in the clone's
+    (lambda / the rows of D_t(R) plus the pseudo points)."""
+    policy, pseudo_X = _labelled_plot(prior=3.0, epsilon=0.0)
+    X = policy._buffer.labelled_X
+    reference = copy.deepcopy(policy)
+    policy.decide(X)  # epsilon 0: no pseudo point, so only the base model is fitted
+    Trainer(lr=policy.lr, weight_decay=1e-4 + 3.0 / 60).fit(
+        reference._model,
+        X,
+        reference._buffer.labelled_y,
+        np.arange(60),
+        policy.steps,
+        reference._rng,
+    )
+    assert torch.equal(policy._model.theta, reference._model.theta)
+
+    reference = copy.deepcopy(policy)
+    clone = policy._optimistic_clone(pseudo_X)
+    expected = reference._model.clone()
+    Trainer(lr=policy.lr, weight_decay=1e-4 + 3.0 / 62).fit(
+        expected,
+        torch.cat([X, pseudo_X]),
+        torch.cat([reference._buffer.labelled_y, torch.ones(2)]),
+        np.arange(62),
+        reference.clone_steps,
+        reference._rng,
+    )
+    assert torch.equal(clone.theta, expected.theta)
+
+
+def _rejecting_plot(**params) -> PLOT:
+    """A PLOT policy whose labelled data repay 20% of the time: it rejects most applicants, at
+    logits within the margin."""
+    rng = np.random.default_rng(4)
+    policy = PLOT(2, seed=2, **SMALL, clone_steps=5, **params)
+    policy.learn(rng.normal(0.0, 1.0, (60, 2)).astype(np.float32), rng.random(60) < 0.2)
+    policy._n_decided = 500  # as if 500 applicants had been decided
+    return policy
+
+
+def _pseudo_share_of_rejects(policy: PLOT) -> tuple[float, int]:
+    """Decide 400 applicants like the labelled ones; the share of base rejects within the margin
+    that were pseudo-labelled, and how many such rejects there were."""
+    X = np.random.default_rng(5).normal(0.0, 1.0, (400, 2)).astype(np.float32)
+    decisions = policy.decide(X)
+    logits = _logit(decisions.p_base)
+    band = (logits < 0) & (logits >= -policy.margin)
+    return float(decisions.pseudo_labelled[band].mean()), int(band.sum())
+
+
+def test_gap_coin_tries_every_near_miss_half_the_time_whatever_epsilon():
+    """``coin="gap"``: ``1 / (2 + gamma_t |2p - 1|)``; with gamma ~ 0 that is 1/2 for every
+    reject (epsilon 0 would pseudo-label none), with a huge gamma it is ~0 (epsilon 1 would
+    pseudo-label all)."""
+    policy = _rejecting_plot(coin="gap", gamma=1e-12, epsilon=0.0)
+    share, rejects = _pseudo_share_of_rejects(policy)
+    assert rejects > 50 and 0.35 < share < 0.65
+    policy = _rejecting_plot(coin="gap", gamma=1e12, epsilon=1.0)
+    share, rejects = _pseudo_share_of_rejects(policy)
+    assert rejects > 50 and share < 0.02
+    # the formula, at t = 500 applicants decided
+    policy, _ = _labelled_plot(coin="gap", gamma=10.0)
+    logits = torch.tensor([0.0, -1.0, -3.0])
+    gap = np.abs(2 / (1 + np.exp(-logits.double().numpy())) - 1)
+    assert np.allclose(policy._coin_probability(logits), 1 / (2 + 10 * np.sqrt(500) * gap))
+
+
+def test_decay_coin_is_epsilon_over_the_root_of_the_batch_index():
+    policy = _rejecting_plot(coin="decay", epsilon=1.0)
+    policy._n_batches = 10_000
+    assert policy._coin_probability(torch.zeros(3)) == 0.01
+    share, rejects = _pseudo_share_of_rejects(policy)
+    assert rejects > 50 and share < 0.1  # a constant coin of 1 would pseudo-label them all
