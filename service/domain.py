@@ -145,6 +145,16 @@ class Checkpoint:
     state: bytes
     model_version: int
     last_outcome_id: int
+    revision: int = 1  # the how-many-th checkpoint of the policy (0003)
+
+
+@dataclass(frozen=True)
+class SyncPoint:
+    """What a policy's stored state has reached: its checkpoint's revision (0: none yet) and
+    its highest outcome id (0: none). A live policy that has reached the same is up to date."""
+
+    revision: int
+    last_outcome_id: int
 
 
 @dataclass(frozen=True)
@@ -203,6 +213,8 @@ class RecordedOutcomes:
     statuses: list[FeedbackStatus]  # per item, in order
     # per policy id: the newly stored outcomes' features and labels, in outcome-id order
     learnt: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    # per policy id in ``learnt``: its highest outcome id once they are stored
+    last_outcome_ids: dict[int, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,8 @@ class DecisionEngine:
         The most applicants per decide and outcomes per feedback (or loans per import).
     clock
         The current time (aware UTC); the outcome deadline is measured with it.
+    max_live
+        The most policies kept in memory (:class:`~service.live.LivePolicies`).
     """
 
     def __init__(
@@ -60,19 +62,20 @@ class DecisionEngine:
         max_batch: int = 1024,
         max_outcomes: int = 10_000,
         clock: Callable[[], datetime] = utcnow,
+        max_live: int = 256,
     ):
         self.store = store
         self.metrics = metrics
         self.max_batch = max_batch
         self.max_outcomes = max_outcomes
         self.clock = clock
-        self.live = LivePolicies(store, metrics)
+        self.live = LivePolicies(store, metrics, max_live)
 
     # -- policies --------------------------------------------------------------------------------
     def create_policy(self, spec: PolicySpec) -> PolicyRecord:
         """Validate and store a new policy (it is loaded at its first request)."""
-        spec = replace(spec, params=validate_params(spec.algorithm, spec.params))
         n_features = schema_width(spec.schema) if spec.schema is not None else spec.features
+        spec = replace(spec, params=validate_params(spec.algorithm, spec.params, n_features))
         if n_features is None:
             raise InvalidInput(Problem(("body",), "give 'features' or 'schema'", "missing"))
         if spec.outcome_deadline_seconds is not None and spec.deadline_action is None:
@@ -86,16 +89,12 @@ class DecisionEngine:
             raise no_policy(name)
         return record
 
-    def list_policies(self) -> list[PolicyRecord]:
-        return self.store.list_policies()
+    def list_policies(self, after: int = 0, limit: int | None = None) -> list[PolicyRecord]:
+        """Policies in id order, from the one after id ``after``, at most ``limit``."""
+        return self.store.list_policies(after, limit)
 
     def stats(self, policy_id: int) -> PolicyStats:
         return self.store.policy_stats(policy_id)
-
-    def load_all(self) -> None:
-        """Load every stored policy (readiness); raises what a failing load raises."""
-        for record in self.store.list_policies():
-            self.live.get(record.name)
 
     # -- decide ----------------------------------------------------------------------------------
     def decide(self, name: str, applicants: list[Any]) -> list[DecisionResult]:
@@ -117,7 +116,7 @@ class DecisionEngine:
                 deadline = self._resolve_overdue(live, now)
                 decisions = post_process(live.policy.decide(batch.X), live.post_processing)
                 results = _results(decisions, live.policy.model_version)
-                self.store.record_decisions(
+                live.reached = self.store.record_decisions(
                     record.id,
                     [
                         # A vector applicant is its features: storing it twice (once as JSON,
@@ -199,6 +198,9 @@ class DecisionEngine:
                 for policy_id, (X, y) in recorded.learnt.items():
                     live = by_id[policy_id]
                     live.policy.learn(X, y)
+                    live.reached = replace(
+                        live.reached, last_outcome_id=recorded.last_outcome_ids[policy_id]
+                    )
                     live.pending -= len(y)
                     if self.metrics:
                         self.metrics.observe_outcomes(
@@ -227,7 +229,7 @@ class DecisionEngine:
             record = live.record
             y = np.asarray(repaid, dtype=np.float32)
             with self.live.evicting_on_failure(live):
-                self.store.record_history(
+                last_outcome_id = self.store.record_history(
                     record.id,
                     [
                         HistoryLoan(
@@ -241,6 +243,7 @@ class DecisionEngine:
                     self.clock(),
                 )
                 live.policy.learn(batch.X, y)
+                live.reached = replace(live.reached, last_outcome_id=last_outcome_id)
             live.freeze_schema(batch.frozen_schema)
             if self.metrics:
                 self.metrics.observe_outcomes(name, OutcomeSource.HISTORY, len(y))

@@ -5,6 +5,16 @@ Invariant: a live policy's in-memory state never runs ahead of the database. The
 half-way they :meth:`LivePolicies.evict` the policy, and the next request reloads it from what is
 stored (:meth:`LivePolicies.get`).
 
+Several processes on one database: the database is the one truth and memory a cache of it. A
+request holds its policy's lock in the database too (:meth:`Store.holding`, shared by all the
+processes), and before it acts it compares what its process has learnt with what is stored
+(:meth:`Store.sync_point`: the checkpoint's revision and the last outcome id). If another process
+decided meanwhile, the live policy takes that checkpoint (``load_state_dict``), puts the rows it
+covers into its buffer (``restore_labelled``) and learns the later ones; if another process only
+stored outcomes, it learns them. Either way it reaches exactly the state of one process that saw
+every request (the same steps as a restart, from where it stood), so decisions do not depend on
+which process answers.
+
 The locks:
 
 - ``LivePolicy.lock``, one per live policy: every request on the policy holds it, so decide,
@@ -12,13 +22,16 @@ The locks:
   update). Feedback holds the locks of all the policies it touches (:meth:`LivePolicies.hold_many`,
   in policy-id order: no deadlock) across insert, commit and learn, so rows enter a policy's
   buffer in outcome-id order, the order a restart replays them in.
+- the policy's lock in the database, taken after ``LivePolicy.lock`` and in the same order, held
+  as long: serialises the processes.
 - one loading lock per policy name: at most one thread loads a policy; loading one policy does not
   hold up requests on the others.
 - the cache lock: guards the two dictionaries (live policies by name, loading locks by name) and
   nothing else; it is never held while loading, training or touching the database.
 
 A thread that waited on the lock of a policy that was evicted meanwhile (``valid`` False) lets it
-go and takes the reloaded one.
+go and takes the reloaded one. At most ``max_live`` policies stay in memory: loading one more
+evicts the least recently used that no request holds.
 """
 
 from __future__ import annotations
@@ -27,6 +40,7 @@ import io
 import logging
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -37,7 +51,7 @@ import torch
 
 from service.core.errors import NotFound, Problem, ServiceError, Unavailable
 from service.db.store import Store
-from service.domain import PolicyRecord
+from service.domain import Checkpoint, LabelledRows, PolicyRecord, SyncPoint
 from service.encoding import ApplicantEncoder
 from service.metrics import ServiceMetrics
 from service.policies import Policy, PostProcessing, make_policy
@@ -54,6 +68,9 @@ class LivePolicy:
     encoder: ApplicantEncoder
     lock: threading.Lock
     pending: int
+    # what the model has reached: the revision of the checkpoint it started from or wrote, and
+    # the highest outcome id it has learnt (restored or learnt); see Store.sync_point
+    reached: SyncPoint
     valid: bool = True  # False once evicted: a thread that waited on the lock must reload
 
     @property
@@ -93,12 +110,15 @@ class LivePolicies:
         Where policies, checkpoints and buffers are read from.
     metrics
         Where to report each loaded policy's pending count (optional).
+    max_live
+        The most policies kept in memory (least recently used evicted first).
     """
 
-    def __init__(self, store: Store, metrics: ServiceMetrics | None = None):
+    def __init__(self, store: Store, metrics: ServiceMetrics | None = None, max_live: int = 256):
         self.store = store
         self.metrics = metrics
-        self._live: dict[str, LivePolicy] = {}
+        self.max_live = max_live
+        self._live: OrderedDict[str, LivePolicy] = OrderedDict()
         self._loading: dict[str, threading.Lock] = {}
         self._cache_lock = threading.Lock()
         self._names: dict[int, str] = {}
@@ -112,6 +132,7 @@ class LivePolicies:
         with self._cache_lock:
             live = self._live.get(name)
             if live is not None:
+                self._live.move_to_end(name)
                 return live
             known = name in self._loading
         if not known and self.store.get_policy(name) is None:
@@ -138,7 +159,20 @@ class LivePolicies:
                 ) from error
             with self._cache_lock:
                 self._live[name] = live
+                self._evict_beyond_bound()
             return live
+
+    def _evict_beyond_bound(self) -> None:
+        """Drop least recently used policies no request holds until at most ``max_live`` stay
+        (the cache lock is held). The database has all they knew: a later request reloads."""
+        for name, live in list(self._live.items()):
+            if len(self._live) <= self.max_live:
+                return
+            if live.lock.acquire(blocking=False):
+                live.valid = False
+                del self._live[name]
+                live.lock.release()
+                log.info("evicted policy %s from memory (least recently used)", name)
 
     def name_of(self, policy_id: int) -> str:
         """The name of the policy with id ``policy_id`` (it must exist)."""
@@ -168,21 +202,14 @@ class LivePolicies:
 
     @contextmanager
     def hold(self, name: str) -> Iterator[LivePolicy]:
-        """The live policy, its lock held for the block."""
-        while True:
-            live = self.get(name)
-            live.lock.acquire()
-            if live.valid:
-                break
-            live.lock.release()  # evicted while we waited: take the reloaded one
-        try:
+        """The live policy, up to date with the database, its locks held for the block."""
+        with self.hold_many([name]) as (live,):
             yield live
-        finally:
-            live.lock.release()
 
     @contextmanager
     def hold_many(self, names: Sequence[str]) -> Iterator[list[LivePolicy]]:
-        """Several policies' locks, taken in the given (policy-id) order, held for the block."""
+        """Several policies, each up to date with the database, their locks (in-process, then
+        in the database) taken in the given (policy-id) order and held for the block."""
         while True:
             held: list[LivePolicy] = []
             for name in names:
@@ -194,37 +221,67 @@ class LivePolicies:
             for live in reversed(held):
                 live.lock.release()
         try:
-            yield held
+            with self.store.holding([live.record.id for live in held]):
+                with self.evicting_on_failure(*held):
+                    for live in held:
+                        self._catch_up(live)
+                yield held
         finally:
             for live in reversed(held):
                 live.lock.release()
 
-    def _load(self, name: str) -> LivePolicy:
-        """Rebuild a policy from the store: its checkpoint, then its buffer.
+    def _catch_up(self, live: LivePolicy) -> None:
+        """Bring ``live`` up to what is stored, if another process moved it on (its database
+        lock is held): take a newer checkpoint and the rows it covers, learn later outcomes."""
+        stored = self.store.sync_point(live.record.id)
+        if stored == live.reached:
+            return
+        record = live.record
+        after = live.reached.last_outcome_id
+        rows = self.store.labelled_rows(record.id, record.n_features, after=after)
+        checkpoint = None
+        if stored.revision != live.reached.revision:
+            checkpoint = self.store.latest_checkpoint(record.id)
+        if checkpoint is not None and checkpoint.last_outcome_id < after:
+            raise RuntimeError(  # only a checkpoint written without the lock could do this
+                f"policy {record.name}: stored checkpoint is behind the outcomes learnt here"
+            )
+        if record.schema is None or checkpoint is not None:
+            refreshed = self.store.get_policy(record.name)
+            if refreshed is not None:
+                live.record = refreshed
+                live.encoder = ApplicantEncoder(refreshed.n_features, refreshed.schema)
+        _apply(live.policy, checkpoint, rows)
+        live.reached = SyncPoint(
+            stored.revision if checkpoint is None else checkpoint.revision,
+            int(rows.outcome_ids[-1]) if len(rows.outcome_ids) else after,
+        )
+        live.pending = self.store.policy_stats(record.id).pending
+        if self.metrics:
+            self.metrics.set_pending(record.name, live.pending)
+        log.info(
+            "policy %s caught up with the database: revision %d, %d outcomes",
+            record.name,
+            live.reached.revision,
+            len(rows.y),
+        )
 
-        Outcomes up to the checkpoint's last outcome id are already in its state: they go back
-        into the buffer only (``restore_labelled``). Later ones are learnt (``learn``) in their
-        outcome-id order, grouped as they were first learnt, which gives exactly the state of a
-        process that never stopped.
-        """
+    def _load(self, name: str) -> LivePolicy:
+        """Rebuild a policy from the store: its checkpoint, then its buffer (:func:`_apply`)."""
         record = self.store.get_policy(name)
         if record is None:
             raise no_policy(name)
         started = time.perf_counter()
         policy = make_policy(record.algorithm, record.n_features, **record.params)
+        # The checkpoint first: the rows read after it include every row it covers (a policy's
+        # outcomes are stored under its lock, so they are committed in id order).
         checkpoint = self.store.latest_checkpoint(record.id)
         rows = self.store.labelled_rows(record.id, record.n_features)
-        restored = 0
-        if checkpoint is not None:
-            policy.load_state_dict(deserialise_state(checkpoint.state))
-            restored = int(np.searchsorted(rows.outcome_ids, checkpoint.last_outcome_id, "right"))
-            if restored:
-                policy.restore_labelled(rows.X[:restored], rows.y[:restored])
-        start = restored
-        for end in range(restored + 1, len(rows.y) + 1):
-            if end == len(rows.y) or rows.learn_batches[end] != rows.learn_batches[start]:
-                policy.learn(rows.X[start:end], rows.y[start:end])
-                start = end
+        restored = _apply(policy, checkpoint, rows)
+        reached = SyncPoint(
+            0 if checkpoint is None else checkpoint.revision,
+            int(rows.outcome_ids[-1]) if len(rows.outcome_ids) else 0,
+        )
         stats = self.store.policy_stats(record.id)
         self._names[record.id] = record.name
         if self.metrics:
@@ -244,4 +301,26 @@ class LivePolicies:
             ApplicantEncoder(record.n_features, record.schema),
             threading.Lock(),
             stats.pending,
+            reached,
         )
+
+
+def _apply(policy: Policy, checkpoint: Checkpoint | None, rows: LabelledRows) -> int:
+    """Move ``policy`` on by a stored ``checkpoint`` (if any) and labelled ``rows`` that follow
+    what it has: rows up to the checkpoint's last outcome id are already in its state and go
+    into the buffer only (``restore_labelled``); later ones are learnt (``learn``) in their
+    outcome-id order, grouped as they were first learnt. From a fresh policy and all the rows
+    this is a restart; from a live one and the rows after its last, a catch-up. Either way it
+    gives exactly the state of a process that never stopped. Returns the rows restored."""
+    restored = 0
+    if checkpoint is not None:
+        policy.load_state_dict(deserialise_state(checkpoint.state))
+        restored = int(np.searchsorted(rows.outcome_ids, checkpoint.last_outcome_id, "right"))
+        if restored:
+            policy.restore_labelled(rows.X[:restored], rows.y[:restored])
+    start = restored
+    for end in range(restored + 1, len(rows.y) + 1):
+        if end == len(rows.y) or rows.learn_batches[end] != rows.learn_batches[start]:
+            policy.learn(rows.X[start:end], rows.y[start:end])
+            start = end
+    return restored

@@ -11,6 +11,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 import torch
+from anyio import to_thread
 from fastapi import FastAPI
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
@@ -48,11 +49,15 @@ def parse_default_policy(settings: Settings) -> PolicyCreate | None:
 
 def _start(app: FastAPI, settings: Settings) -> None:
     torch.set_num_threads(settings.torch_threads)
-    db = create_db_engine(settings.database_url, settings.sqlite_synchronous)
+    db = create_db_engine(settings.database_url, settings.sqlite_synchronous, settings.threads)
     upgrade_to_head(db)
     store = Store(db)
     engine = DecisionEngine(
-        store, app.state.metrics, settings.max_batch, settings.max_outcomes_per_request
+        store,
+        app.state.metrics,
+        settings.max_batch,
+        settings.max_outcomes_per_request,
+        max_live=settings.max_live_policies,
     )
     default = parse_default_policy(settings)
     if default is not None and store.get_policy(default.name) is None:
@@ -74,6 +79,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # the sync routes' thread pool, which the connection pool is sized from
+        to_thread.current_default_thread_limiter().total_tokens = settings.threads
         await run_in_threadpool(_start, app, settings)
         try:
             yield

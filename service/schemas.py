@@ -200,6 +200,9 @@ class PolicyOut(BaseModel):
 
 class PolicyList(BaseModel):
     policies: list[PolicyOut]
+    next: int | None = Field(
+        None, description="Pass as `after` for the next page; null on the last page."
+    )
 
 
 _APPLICANT_JSON_SCHEMA = {

@@ -44,5 +44,20 @@ class Settings(BaseSettings):
         "FULL", description="SQLite PRAGMA synchronous: FULL makes every commit durable."
     )
     log_level: str = Field("INFO", description="Python logging level of the 'service' loggers.")
+    max_live_policies: int = Field(
+        256,
+        ge=1,
+        le=100_000,
+        description="Most policies kept in memory per process (least recently used evicted).",
+    )
+    # The routes that train run in a thread pool; each request there holds at most two database
+    # connections at once (its policy's lock and one transaction), so the connection pool is
+    # sized from it: 2 x threads (+ a few for the async routes).
+    threads: int = Field(
+        40, ge=1, le=1000, description="Worker threads per process for the sync routes."
+    )
+    workers: int = Field(
+        1, ge=1, le=64, description="Server processes (plot-server; uvicorn --workers)."
+    )
     host: str = Field("127.0.0.1", description="Interface uvicorn binds (plot-server).")
     port: int = Field(8000, ge=0, le=65535, description="Port uvicorn listens on (plot-server).")

@@ -128,3 +128,25 @@ class CheckpointRow(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime)
     # The latency of the decide that wrote it, in seconds (0002; NULL before it).
     decide_seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # How many checkpoints of the policy were written (0003): a process whose model was loaded
+    # from an older one catches up before it trains (service.live).
+    revision: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+
+
+class CounterRow(Base):
+    """A policy's counts, kept up to date by the transactions that change them (0003), so its
+    stats cost one row read however many decisions it has. Imported loans count only in
+    ``history``/``history_repaid``; ``outcomes``/``repaid`` are those of its decisions."""
+
+    __tablename__ = "policy_counters"
+
+    policy_id: Mapped[int] = mapped_column(ForeignKey("policies.id"), primary_key=True)
+    decisions: Mapped[int] = mapped_column(Integer, default=0)
+    accepted: Mapped[int] = mapped_column(Integer, default=0)
+    exploratory: Mapped[int] = mapped_column(Integer, default=0)
+    pending: Mapped[int] = mapped_column(Integer, default=0)
+    expired: Mapped[int] = mapped_column(Integer, default=0)
+    outcomes: Mapped[int] = mapped_column(Integer, default=0)
+    repaid: Mapped[int] = mapped_column(Integer, default=0)
+    history: Mapped[int] = mapped_column(Integer, default=0)
+    history_repaid: Mapped[int] = mapped_column(Integer, default=0)

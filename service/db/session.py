@@ -16,7 +16,7 @@ def is_sqlite(url: str) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
-def create_db_engine(url: str, sqlite_synchronous: str = "FULL") -> Engine:
+def create_db_engine(url: str, sqlite_synchronous: str = "FULL", threads: int = 40) -> Engine:
     """An engine for ``url``; SQLite gets WAL, a busy timeout, foreign keys and BEGIN IMMEDIATE.
 
     Why BEGIN IMMEDIATE: with pysqlite's default deferred BEGIN, a transaction that reads and
@@ -25,12 +25,17 @@ def create_db_engine(url: str, sqlite_synchronous: str = "FULL") -> Engine:
     BEGIN makes concurrent writers queue on the busy timeout instead. The recipe is SQLAlchemy's
     ("Serializable isolation / Savepoints / Transactional DDL" for pysqlite): disable pysqlite's
     own transaction handling and emit BEGIN ourselves. Read-only sessions use a deferred BEGIN
-    (WAL readers never block the writer). Any other database is used as SQLAlchemy gives it.
+    (WAL readers never block the writer). PostgreSQL is used as SQLAlchemy gives it.
     """
+    # At most two connections per worker thread (its policy's lock, one transaction) and a few
+    # for the async routes; never a bound parameter (applicant data) in an error or a log line.
+    options: dict[str, Any] = {"hide_parameters": True}
+    if make_url(url).database not in (None, "", ":memory:"):
+        options.update(pool_size=threads, max_overflow=threads + 4)
     if not is_sqlite(url):
-        return create_engine(url, pool_pre_ping=True)
+        return create_engine(url, pool_pre_ping=True, **options)
 
-    engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+    engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, **options)
 
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_connection: Any, _record: Any) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import uuid
 from collections.abc import Iterator, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
@@ -22,7 +23,9 @@ from sqlalchemy.orm import Session
 
 from service.core.clock import utcnow
 from service.core.errors import Conflict, Problem
-from service.db.models import CheckpointRow, DecisionRow, OutcomeRow, PolicyRow
+from service.db.locks import process_locks
+from service.db.migrate import at_head
+from service.db.models import CheckpointRow, CounterRow, DecisionRow, OutcomeRow, PolicyRow
 from service.db.session import reader_sessions, writer_sessions
 from service.domain import (
     Checkpoint,
@@ -41,6 +44,7 @@ from service.domain import (
     PolicyStats,
     RecordedOutcomes,
     StoredDecision,
+    SyncPoint,
 )
 from service.outcomes import classify_outcomes
 
@@ -57,6 +61,7 @@ __all__ = [  # the domain records, still importable from here
     "PolicyStats",
     "RecordedOutcomes",
     "Store",
+    "SyncPoint",
     "features_from_bytes",
     "features_to_bytes",
     "new_id",
@@ -88,6 +93,27 @@ def features_from_bytes(blobs: Sequence[bytes], n_features: int) -> np.ndarray:
     return np.frombuffer(b"".join(blobs), dtype="<f4").reshape(len(blobs), n_features).copy()
 
 
+def _bump(session: Session, policy_id: int, **deltas: int) -> None:
+    """Add ``deltas`` to the policy's counters (in the caller's transaction)."""
+    columns = CounterRow.__table__.c
+    session.execute(
+        update(CounterRow)
+        .where(CounterRow.policy_id == policy_id)
+        .values({name: columns[name] + delta for name, delta in deltas.items() if delta})
+    )
+
+
+def _last_outcome_id(session: Session, policy_id: int) -> int:
+    return int(
+        session.scalar(
+            select(func.coalesce(func.max(OutcomeRow.id), 0)).where(
+                OutcomeRow.policy_id == policy_id
+            )
+        )
+        or 0
+    )
+
+
 def _policy_record(row: PolicyRow) -> PolicyRecord:
     return PolicyRecord(
         row.id,
@@ -116,11 +142,30 @@ class Store:
         self.engine = engine
         self._write = writer_sessions(engine)
         self._read = reader_sessions(engine)
+        self._locks = process_locks(engine)
+
+    # -- serialisation across processes ----------------------------------------------------------
+    def holding(self, policy_ids: Sequence[int]) -> AbstractContextManager[None]:
+        """Hold the policies' locks, shared by every process on this database, for the block
+        (:mod:`service.db.locks`); take them in policy-id order."""
+        return self._locks.hold(policy_ids)
+
+    def sync_point(self, policy_id: int) -> SyncPoint:
+        """The revision of the policy's checkpoint (0: none) and its highest outcome id."""
+        with self._read() as session:
+            revision = session.scalar(
+                select(CheckpointRow.revision).where(CheckpointRow.policy_id == policy_id)
+            )
+            return SyncPoint(revision or 0, _last_outcome_id(session, policy_id))
 
     # -- health ----------------------------------------------------------------------------------
     def ping(self) -> None:
         with self._read() as session:
             session.execute(text("SELECT 1"))
+
+    def schema_current(self) -> bool:
+        """Whether the schema is at the latest migration."""
+        return at_head(self.engine)
 
     # -- policies --------------------------------------------------------------------------------
     def create_policy(self, spec: PolicySpec, n_features: int) -> PolicyRecord:
@@ -145,6 +190,7 @@ class Store:
                     raise _name_taken(name)
                 session.add(row)
                 session.flush()
+                session.add(CounterRow(policy_id=row.id))
                 return _policy_record(row)
         except IntegrityError:  # a racing creator on another backend: same answer
             raise _name_taken(name) from None
@@ -154,13 +200,44 @@ class Store:
             row = session.scalar(select(PolicyRow).where(PolicyRow.name == name))
             return None if row is None else _policy_record(row)
 
-    def list_policies(self) -> list[PolicyRecord]:
+    def list_policies(self, after: int = 0, limit: int | None = None) -> list[PolicyRecord]:
+        """Policies in id order: those with an id above ``after``, at most ``limit``."""
         with self._read() as session:
-            rows = session.scalars(select(PolicyRow).order_by(PolicyRow.id)).all()
+            query = select(PolicyRow).where(PolicyRow.id > after).order_by(PolicyRow.id)
+            rows = session.scalars(query.limit(limit)).all()
             return [_policy_record(row) for row in rows]
 
+    def count_policies(self) -> int:
+        with self._read() as session:
+            return int(session.scalar(select(func.count()).select_from(PolicyRow)) or 0)
+
     def policy_stats(self, policy_id: int) -> PolicyStats:
-        """The policy's counts; imported history loans count only in ``history``."""
+        """The policy's counts (one row: kept by the writing transactions); imported history
+        loans count only in ``history``."""
+        with self._read() as session:
+            row = session.execute(
+                select(CounterRow, CheckpointRow.model_version)
+                .outerjoin(CheckpointRow, CheckpointRow.policy_id == CounterRow.policy_id)
+                .where(CounterRow.policy_id == policy_id)
+            ).one()
+        counters, version = row
+        return PolicyStats(
+            decisions=counters.decisions,
+            accepted=counters.accepted,
+            exploratory=counters.exploratory,
+            outcomes=counters.outcomes,
+            repaid=counters.repaid,
+            defaulted=counters.outcomes - counters.repaid,
+            pending=counters.pending,
+            expired=counters.expired,
+            model_version=version or 0,
+            history=counters.history,
+            history_repaid=counters.history_repaid,
+        )
+
+    def recount_stats(self, policy_id: int) -> PolicyStats:
+        """:meth:`policy_stats` counted from the rows (a full scan of the policy's decisions and
+        outcomes): what the counters must always equal; for audits and tests."""
         state = DecisionRow.state
         with self._read() as session:
             n, accepted, exploratory, pending, expired = session.execute(
@@ -208,18 +285,19 @@ class Store:
             return (
                 None
                 if row is None
-                else Checkpoint(row.state, row.model_version, row.last_outcome_id)
+                else Checkpoint(row.state, row.model_version, row.last_outcome_id, row.revision)
             )
 
-    def labelled_rows(self, policy_id: int, n_features: int) -> LabelledRows:
-        """Every outcome of the policy with its decision's features, in outcome-id order."""
+    def labelled_rows(self, policy_id: int, n_features: int, after: int = 0) -> LabelledRows:
+        """The outcomes of the policy with an id above ``after`` (0: all), with their
+        decisions' features, in outcome-id order."""
         with self._read() as session:
             rows = session.execute(
                 select(
                     OutcomeRow.id, OutcomeRow.repaid, OutcomeRow.learn_batch, DecisionRow.features
                 )
                 .join(DecisionRow, DecisionRow.id == OutcomeRow.decision_id)
-                .where(OutcomeRow.policy_id == policy_id)
+                .where(OutcomeRow.policy_id == policy_id, OutcomeRow.id > after)
                 .order_by(OutcomeRow.id)
             ).all()
         ids = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
@@ -256,13 +334,16 @@ class Store:
         frozen_schema: dict[str, Any] | None = None,
         now: datetime | None = None,
         decide_seconds: float | None = None,
-    ) -> None:
-        """Store a decided batch in ONE transaction, committed on return.
+    ) -> SyncPoint:
+        """Store a decided batch in ONE transaction, committed on return; returns the new
+        checkpoint's revision and last outcome id.
 
         In it: the overdue decisions resolved first (their outcome ids come before the
         checkpoint's), the decisions, the policy's new checkpoint (replacing the old one, with the
-        last outcome id it includes, and ``decide_seconds``, the decide's latency so far, for the
-        dashboard), and the applicant statistics if they were just frozen.
+        last outcome id it includes, the next revision, and ``decide_seconds``, the decide's
+        latency so far, for the dashboard), the applicant statistics if they were just frozen,
+        and the counters. The caller holds the policy's lock (:meth:`holding`) and its model has
+        learnt every outcome stored so far.
         """
         now = now or utcnow()
         with self._write.begin() as session:
@@ -285,28 +366,36 @@ class Store:
                     for d in decisions
                 ],
             )
-            # Every outcome of this policy committed so far has been learnt: the engine holds the
-            # policy's lock across feedback's commit and learn, and across this call.
-            last_outcome_id = session.scalar(
-                select(func.coalesce(func.max(OutcomeRow.id), 0)).where(
-                    OutcomeRow.policy_id == policy_id
-                )
+            accepted = sum(d.result.accept for d in decisions)
+            _bump(
+                session,
+                policy_id,
+                decisions=len(decisions),
+                accepted=accepted,
+                exploratory=sum(d.result.exploratory for d in decisions),
+                pending=accepted,
             )
+            # Every outcome of this policy committed so far has been learnt: the engine holds the
+            # policy's lock (in-process and across processes) and caught up before training.
+            last_outcome_id = _last_outcome_id(session, policy_id)
             checkpoint = session.get(CheckpointRow, policy_id)
             if checkpoint is None:
-                checkpoint = CheckpointRow(policy_id=policy_id)
+                checkpoint = CheckpointRow(policy_id=policy_id, revision=0)
                 session.add(checkpoint)
             checkpoint.state = checkpoint_state
             checkpoint.model_version = model_version
-            checkpoint.last_outcome_id = int(last_outcome_id or 0)
+            checkpoint.last_outcome_id = last_outcome_id
             checkpoint.created_at = now
             checkpoint.decide_seconds = decide_seconds
+            checkpoint.revision += 1
+            revision = checkpoint.revision
             if frozen_schema is not None:
                 session.execute(
                     update(PolicyRow)
                     .where(PolicyRow.id == policy_id)
                     .values(applicant_schema=frozen_schema)
                 )
+        return SyncPoint(revision, last_outcome_id)
 
     @staticmethod
     def _resolve_overdue(
@@ -325,8 +414,10 @@ class Store:
                 .values(**values)
             )
             changed += result.rowcount  # type: ignore[attr-defined]  # a CursorResult at run time
-        if changed != len(deadline.ids):  # the engine's lock makes this impossible
+        if changed != len(deadline.ids):  # the policy's lock makes this impossible
             raise RuntimeError("overdue decisions changed under the policy lock")
+        n = len(deadline.ids)
+        _bump(session, policy_id, pending=-n, **({"outcomes": n} if default else {"expired": n}))
         if default:
             session.execute(
                 insert(OutcomeRow),
@@ -432,6 +523,17 @@ class Store:
                     .where(DecisionRow.id.in_(chunk))
                     .values(state=DecisionState.RESOLVED)
                 )
+            for policy_id in batches:
+                labels = [repaid for row, repaid in new if row.policy_id == policy_id]
+                # only pending decisions take an outcome (classify_outcomes)
+                _bump(
+                    session,
+                    policy_id,
+                    outcomes=len(labels),
+                    repaid=sum(labels),
+                    pending=-len(labels),
+                )
+                result.last_outcome_ids[policy_id] = _last_outcome_id(session, policy_id)
         for policy_id in batches:
             mine = [(row, repaid) for row, repaid in new if row.policy_id == policy_id]
             X = features_from_bytes([row.features for row, _ in mine], n_features[policy_id])
@@ -465,6 +567,14 @@ class Store:
                 batch,
                 utcnow(),
             )
+            _bump(
+                session,
+                policy_id,
+                decisions=len(loans),
+                accepted=len(loans),
+                outcomes=len(loans),
+                repaid=sum(loan.repaid for loan in loans),
+            )
         return batch
 
     def record_history(
@@ -473,8 +583,9 @@ class Store:
         loans: Sequence[HistoryLoan],
         frozen_schema: dict[str, Any] | None = None,
         now: datetime | None = None,
-    ) -> str:
-        """Store an imported loan book in ONE transaction; returns its learn-batch tag.
+    ) -> int:
+        """Store an imported loan book in ONE transaction; returns the policy's highest outcome
+        id after it (the caller holds the policy's lock).
 
         Each loan is a decision row in state ``history`` (not the policy's decision: left out of
         its decision counts, never pending, never audited) with an outcome of source
@@ -494,13 +605,19 @@ class Store:
                 batch,
                 now,
             )
+            _bump(
+                session,
+                policy_id,
+                history=len(loans),
+                history_repaid=sum(loan.repaid for loan in loans),
+            )
             if frozen_schema is not None:
                 session.execute(
                     update(PolicyRow)
                     .where(PolicyRow.id == policy_id)
                     .values(applicant_schema=frozen_schema)
                 )
-        return batch
+            return _last_outcome_id(session, policy_id)
 
     @staticmethod
     def _insert_labelled(

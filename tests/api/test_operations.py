@@ -6,7 +6,10 @@ import logging
 import re
 import sqlite3
 
+from alembic import command
 from api_helpers import create_policy, decide, feedback
+
+from service.db.migrate import alembic_config
 
 
 def test_healthz_and_readyz(open_app, db_path):
@@ -16,15 +19,28 @@ def test_healthz_and_readyz(open_app, db_path):
         create_policy(client)
         decide(client, [[1.0, 2.0, 3.0]])
         assert client.get("/readyz").json() == {"status": "ready", "policies": 1}
-    # a checkpoint that cannot be read: the server is up but not ready
+        # the schema behind the code (another deploy rolled it back): up, but not ready
+        command.downgrade(alembic_config(url=f"sqlite:///{db_path}"), "0002")
+        response = client.get("/readyz")
+        assert response.status_code == 503
+        assert response.json()["detail"][0]["loc"] == ["database"]
+        assert response.json()["detail"][0]["type"] == "not_ready"
+        assert client.get("/healthz").status_code == 200
+
+
+def test_readyz_loads_no_policy(open_app, db_path):
+    """Readiness is two cheap queries: a policy that cannot be loaded does not make the server
+    unready (its own requests answer 503 policy_unavailable)."""
+    with open_app() as client:
+        create_policy(client)
+        decide(client, [[1.0, 2.0, 3.0]])
     with sqlite3.connect(db_path) as connection:
         connection.execute("UPDATE checkpoints SET state = x'00'")
     with open_app() as client:
-        assert client.get("/healthz").status_code == 200
-        response = client.get("/readyz")
+        assert client.get("/readyz").json() == {"status": "ready", "policies": 1}
+        response = client.post("/v1/policies/p/decide", json={"applicants": [[1.0, 2.0, 3.0]]})
         assert response.status_code == 503
-        assert response.json()["detail"][0]["loc"] == ["policies"]
-        assert response.json()["detail"][0]["type"] == "not_ready"
+        assert response.json()["detail"][0]["type"] == "policy_unavailable"
 
 
 def _sample(text: str, name: str, **labels: str) -> float:

@@ -7,7 +7,7 @@ import logging
 from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 
-from service.api.deps import Authorized, EngineDep, MetricsDep
+from service.api.deps import Authorized, MetricsDep, StoreDep
 from service.api.errors import error_body
 from service.metrics import CONTENT_TYPE
 from service.schemas import Health, Readiness
@@ -23,22 +23,21 @@ async def healthz() -> Health:
 
 
 @router.get("/readyz", response_model=Readiness, responses={503: {"description": "Not ready"}})
-def readyz(engine: EngineDep) -> Readiness | JSONResponse:
-    """The database answers and every stored policy is loaded (loading it if need be)."""
+def readyz(store: StoreDep) -> Readiness | JSONResponse:
+    """The database answers and its schema is the latest migration (two cheap queries;
+    policies are loaded on their first request, not here)."""
     try:
-        engine.store.ping()
+        store.ping()
+        current = store.schema_current()
+        n = store.count_policies()
     except Exception as error:
-        log.warning("not ready: database: %s", error)
+        log.warning("not ready: database: %s", type(error).__name__)
         return JSONResponse(
-            error_body(["database"], f"database unreachable: {error}", "not_ready"), status_code=503
+            error_body(["database"], "database unreachable", "not_ready"), status_code=503
         )
-    try:
-        engine.load_all()
-        n = len(engine.list_policies())
-    except Exception as error:
-        log.warning("not ready: policies: %s", error)
+    if not current:
         return JSONResponse(
-            error_body(["policies"], f"a policy cannot be loaded: {error}", "not_ready"),
+            error_body(["database"], "the schema is not at the latest migration", "not_ready"),
             status_code=503,
         )
     return Readiness(status="ready", policies=n)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response, status
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Response, status
 
 from service.api.deps import Authorized, EngineDep
 from service.api.routes.common import decide_response, errors, policy_out
@@ -18,6 +20,8 @@ from service.schemas import (
     PolicyList,
     PolicyOut,
 )
+
+MAX_PAGE = 1000  # policies per page of GET /v1/policies
 
 router = APIRouter(
     prefix="/v1/policies", tags=["policies"], dependencies=Authorized, responses=errors(401)
@@ -35,10 +39,22 @@ def create_policy(body: PolicyCreate, engine: EngineDep) -> PolicyOut:
     return policy_out(record, engine.stats(record.id))
 
 
-@router.get("", response_model=PolicyList)
-def list_policies(engine: EngineDep) -> PolicyList:
-    """Every policy with its configuration and live stats."""
-    return PolicyList(policies=[policy_out(r, engine.stats(r.id)) for r in engine.list_policies()])
+@router.get("", response_model=PolicyList, responses=errors(422))
+def list_policies(
+    engine: EngineDep,
+    limit: Annotated[int, Query(ge=1, le=MAX_PAGE, description="Policies per page.")] = 100,
+    after: Annotated[
+        int, Query(ge=0, le=2**31 - 1, description="The previous page's `next` (0: the first).")
+    ] = 0,
+) -> PolicyList:
+    """Policies in creation order with their configuration and stats, a page at a time: pass
+    the response's ``next`` as ``after`` for the next page (``next`` is null on the last)."""
+    records = engine.list_policies(after, limit + 1)
+    page = records[:limit]
+    return PolicyList(
+        policies=[policy_out(r, engine.stats(r.id)) for r in page],
+        next=page[-1].id if len(records) > limit else None,
+    )
 
 
 @router.get("/{name}", response_model=PolicyOut, responses=errors(404))

@@ -1,0 +1,157 @@
+"""Several server processes on one database act as one (docs/SERVICE.md, "Several processes").
+
+Real ``plot-server`` subprocesses on the test's database (PostgreSQL, and a SQLite file: the same
+protocol holds across the processes of one machine), driven over HTTP.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+from api_helpers import FAST, FAST_CLONE, TestClient, applicants, label
+
+from service.core.config import Settings
+from service.db.session import create_db_engine
+from service.db.store import Store
+from service.main import create_app
+from simulator.server import spawn_server
+
+POLICIES = {
+    "plot": {"algorithm": "plot", "features": 3, "params": {**FAST, **FAST_CLONE, "seed": 3}},
+    "ucb": {"algorithm": "neuralucb", "features": 3, "params": {**FAST, "seed": 4}},
+}
+# what must be equal, bit for bit, whichever process decided
+COMPARED = ("accept", "p_base", "p_decide", "exploratory", "pseudo_labelled", "model_version")
+
+
+@contextmanager
+def servers(database_url: str, n: int, log_dir: Path) -> Iterator[list[str]]:
+    with ExitStack() as stack:
+        urls = [
+            stack.enter_context(spawn_server(database_url, log_path=log_dir / f"s{i}.log")).url
+            for i in range(n)
+        ]
+        yield urls
+
+
+def create_policies(http: httpx.Client | TestClient) -> None:
+    for name, body in POLICIES.items():
+        response = http.post("/v1/policies", json={"name": name, **body})
+        assert response.status_code == 201, response.text
+
+
+def play(clients: list[Any], steps: int = 10) -> list[dict[str, Any]]:
+    """A seeded sequence: each step decides a batch per policy on one client (round-robin),
+    and sends the previous step's outcomes of both policies in one feedback request to the
+    next client. Returns every decision, in order."""
+    rng = np.random.default_rng(11)
+    decided: list[dict[str, Any]] = []
+    previous: list[dict[str, Any]] = []
+    for step in range(steps):
+        http = clients[step % len(clients)]
+        outcomes: list[dict[str, Any]] = []
+        for name in POLICIES:
+            batch = applicants(rng, 8)
+            response = http.post(f"/v1/policies/{name}/decide", json={"applicants": batch})
+            assert response.status_code == 200, response.text
+            for decision, x in zip(response.json()["decisions"], batch, strict=True):
+                decided.append({"policy": name, **decision})
+                if decision["accept"]:
+                    outcomes.append({"decision_id": decision["decision_id"], "repaid": label(x)})
+        if previous:
+            answer = clients[(step + 1) % len(clients)].post(
+                "/v1/feedback", json={"outcomes": previous}
+            )
+            assert answer.status_code == 200, answer.text
+        previous = outcomes
+    return decided
+
+
+def test_three_processes_decide_as_one(database_url, tmp_path):
+    """Round-robin over 3 processes gives the decisions of one process, bit for bit, with
+    model versions that strictly increase."""
+    reference_settings = Settings(database_url=f"sqlite:///{tmp_path / 'one.db'}")
+    with TestClient(create_app(reference_settings)) as one:
+        create_policies(one)
+        expected = play([one])
+    with servers(database_url, 3, tmp_path) as urls:
+        clients = [httpx.Client(base_url=url, timeout=60) for url in urls]
+        create_policies(clients[0])
+        got = play(clients)
+        stats = {name: clients[2].get(f"/v1/policies/{name}").json()["stats"] for name in POLICIES}
+    assert [[d[k] for k in COMPARED] for d in got] == [[d[k] for k in COMPARED] for d in expected]
+    for name in POLICIES:
+        mine = [d["model_version"] for d in got if d["policy"] == name]
+        trained = [v for v in mine[::8] if v > 0]  # one per batch of 8
+        assert len(trained) >= 7 and all(a < b for a, b in itertools.pairwise(trained))
+        assert stats[name]["decisions"] == len(mine)
+
+
+def test_concurrent_clients_on_three_processes(database_url, tmp_path):
+    """6 clients at once on random processes and both policies: no 5xx, no model version
+    handed out twice, and the counters equal a recount of the rows."""
+    errors: list[str] = []
+    batches: dict[str, list[int]] = {name: [] for name in POLICIES}
+    lock = threading.Lock()
+
+    def client(urls: list[str], seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        https = [httpx.Client(base_url=url, timeout=120) for url in urls]
+        for _ in range(6):
+            name = list(POLICIES)[int(rng.integers(len(POLICIES)))]
+            batch = applicants(rng, 4)
+            response = https[int(rng.integers(3))].post(
+                f"/v1/policies/{name}/decide", json={"applicants": batch}
+            )
+            if response.status_code != 200:
+                errors.append(response.text)
+                return
+            decisions = response.json()["decisions"]
+            with lock:
+                batches[name].append(decisions[0]["model_version"])
+            outcomes = [
+                {"decision_id": d["decision_id"], "repaid": label(x)}
+                for d, x in zip(decisions, batch, strict=True)
+                if d["accept"]
+            ]
+            if outcomes:
+                answer = https[int(rng.integers(3))].post(
+                    "/v1/feedback", json={"outcomes": outcomes}
+                )
+                if answer.status_code != 200:
+                    errors.append(answer.text)
+
+    with servers(database_url, 3, tmp_path) as urls:
+        create_policies(httpx.Client(base_url=urls[0]))
+        threads = [threading.Thread(target=client, args=(urls, s)) for s in range(6)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=600)
+        assert not errors, errors[:3]
+        store = Store(create_db_engine(database_url))
+        for name in POLICIES:
+            trained = [v for v in batches[name] if v > 0]
+            assert len(trained) == len(set(trained)), sorted(trained)
+            record = store.get_policy(name)
+            assert record is not None
+            assert store.policy_stats(record.id) == store.recount_stats(record.id)
+            assert store.policy_stats(record.id).decisions == 4 * len(batches[name])
+        store.engine.dispose()
+
+
+def test_sqlite_lock_files_sit_beside_the_database(database_url, db_path, tmp_path):
+    """On a SQLite file the processes' policy locks are flock files beside it."""
+    with servers(database_url, 1, tmp_path) as (url,):
+        http = httpx.Client(base_url=url)
+        create_policies(http)
+        assert http.post("/v1/policies/plot/decide", json={"applicants": [[0, 0, 0]]}).is_success
+    locks = db_path.parent / f"{db_path.name}.locks"
+    assert sorted(p.name for p in locks.iterdir()) == ["0.lock", "1.lock"]
