@@ -3,40 +3,136 @@
 
 ``PolicyCreate`` checks the body's shape; which ``params`` an algorithm takes, of what types and
 within what bounds, depends on the algorithm, so it is checked here, with pydantic too, against
-the constructor the policy registry names.
+the constructor the policy registry names. Everything a decide could later fail on is refused
+here, at creation: a policy once stored is decided with at every request, so a value that
+breaks training (a log of a negative number, a float32 overflow, NaN weights) would break the
+policy for good. And a policy that would cost too much per decide (training work, checkpoint
+size) is refused against the server's settings.
 """
 
 from __future__ import annotations
 
+import inspect
 import typing
+from dataclasses import dataclass
 from typing import Any
 
 from pydantic import ConfigDict, ValidationError, create_model
 
+from service.core.config import Settings
 from service.core.errors import InvalidInput, Loc, Problem
 from service.encoding import FiniteNumber
 from service.policies import POLICIES, hyper_parameter_names, make_policy
+from service.policies.neural_linucb import NeuralLinUCB
+from service.policies.neuralucb import NeuralUCB
 
 PARAMS_LOC: Loc = ("body", "params")
 
-# Service-side bounds on hyper-parameters, so a creation request cannot ask for a model that
-# would exhaust memory or hang a decide: (low, high), inclusive; None is unbounded.
-PARAM_BOUNDS: dict[str, tuple[float | None, float | None]] = {
-    "hidden": (1, 4096),
-    "batch_size": (1, 4096),
-    "steps": (0, 100_000),
-    "clone_steps": (0, 100_000),
-    "horizon": (0, None),
+
+@dataclass(frozen=True)
+class Interval:
+    """The values a numeric hyper-parameter may take; ``open_low`` excludes ``low`` itself."""
+
+    low: float
+    high: float
+    open_low: bool = False
+    open_high: bool = False
+
+    def __contains__(self, value: float) -> bool:
+        above = value > self.low if self.open_low else value >= self.low
+        below = value < self.high if self.open_high else value <= self.high
+        return above and below
+
+    def __str__(self) -> str:
+        return (
+            f"{'(' if self.open_low else '['}{self.low:g}, {self.high:g}"
+            f"{')' if self.open_high else ']'}"
+        )
+
+
+# The domain of every numeric hyper-parameter of service.policies, by name (a name means the same
+# in every policy that takes it). Finite upper bounds everywhere: the network trains in float32,
+# where 1e308 is infinity, and a size or step count bounds the work and memory of a decide.
+# Why each bound that is not the parameter's mathematical domain:
+# - lr <= 1, weight <= 1e6, weight decays <= 10, prior <= 1e4: Adam's moments are float32;
+#   larger values overflow them and the weights become NaN for good (and lr > 1 is no rate);
+# - tau in [0, 100]: a margin, exp(-tau) overflows below -709 (the theorem schedule's sigmoid);
+# - delta in [1e-9, 1): a confidence; the schedule takes sqrt(log(6 t^2 ln t / delta)): beyond
+#   delta ~ 59 that log is negative, and a delta of 1e-300 makes it infinite;
+# - lam in [1e-6, 1e6]: NeuralUCB divides by its float32 design, 1e-300 is 0 there;
+# - alpha, nu <= 1000: the bonus is added to a float32 logit (the paper's grid tops at 10);
+# - horizon, seed: stored as JSON integers and used by numpy, so within a 64-bit integer.
+PARAM_DOMAINS: dict[str, Interval] = {
+    "hidden": Interval(1, 4096),
+    "batch_size": Interval(1, 4096),
+    "steps": Interval(0, 100_000),
+    "clone_steps": Interval(0, 100_000),
+    "horizon": Interval(0, 1_000_000_000),
+    "seed": Interval(0, 2**63 - 1),
+    "lr": Interval(0, 1, open_low=True),
+    "weight_decay": Interval(0, 10),
+    "clone_weight_decay": Interval(0, 10),
+    "prior": Interval(0, 10_000),
+    "epsilon": Interval(0, 1),
+    "epsilon_start": Interval(0, 1, open_low=True),
+    "epsilon_end": Interval(0, 1, open_low=True),
+    "weight": Interval(0, 1e6, open_low=True),
+    "radius": Interval(0, 1e30, open_low=True),
+    "margin": Interval(0, 1e6, open_low=True),
+    "tau": Interval(0, 100),
+    "delta": Interval(1e-9, 1, open_high=True),
+    "alpha": Interval(0, 1000),
+    "nu": Interval(0, 1000),
+    "lam": Interval(1e-6, 1e6),
+    "gamma": Interval(0, 1e6, open_low=True),
 }
-POSITIVE = {"lr", "lam"}
+# The string hyper-parameters and their choices (the constructors refuse others too, but without
+# naming the parameter).
+PARAM_CHOICES: dict[str, tuple[str, ...]] = {
+    "decide_with": ("clone", "selected"),
+    "weight_schedule": ("constant", "theorem"),
+    "schedule": ("linear", "exponential"),
+    "coin": ("constant", "decay", "gap"),
+}
+
+# The training cost model, fitted to Trainer.fit on the development machine (2 shared cores, one
+# torch thread): one Adam step on a minibatch of m rows of a d x h network takes about
+# 4.1e-11 s x (d h (m + ADAM_ROWS) + STEP_WORK). d h m is the step's matrix products, ADAM_ROWS
+# the Adam update of the d h weights (as many passes as 25 rows of products), STEP_WORK the fixed
+# cost of a step's dozen torch calls (40 us, as much as a 1e6-unit product): without it a tiny
+# network with 10^5 steps would look free and take seconds.
+ADAM_ROWS = 25
+STEP_WORK = 1_000_000
 
 
-def validate_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
-    """Check hyper-parameters against the policy's ``__init__`` signature and types.
+@dataclass(frozen=True)
+class CostLimits:
+    """The most a policy may cost per decide; from :class:`~service.core.config.Settings`."""
+
+    max_training_work: float
+    max_checkpoint_params: int
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> CostLimits:
+        return cls(settings.max_training_work, settings.max_checkpoint_params)
+
+
+def validate_params(
+    algorithm: str,
+    params: dict[str, Any],
+    n_features: int | None = None,
+    limits: CostLimits | None = None,
+) -> dict[str, Any]:
+    """Check hyper-parameters against the policy's ``__init__`` signature, types and domains,
+    and the policy's cost per decide against ``limits``.
 
     Raises :class:`InvalidInput` naming ``["body", "params", name]`` for an unknown name, a
-    value of the wrong type (strict: no bools for numbers, no NaN or infinities) or out of
-    bounds, and ``["body", "params"]`` for what the policy's constructor itself refuses.
+    value of the wrong type (strict: no bools for numbers, no NaN or infinities), out of its
+    domain (:data:`PARAM_DOMAINS`, :data:`PARAM_CHOICES`), or, for every parameter the cost
+    depends on, a policy whose :func:`training_work` or :func:`checkpoint_numbers` on
+    ``n_features`` inputs exceeds ``limits`` (None: the limits of the environment's
+    :class:`Settings`; no cost check without ``n_features``); and ``["body", "params"]`` for
+    what the policy's constructor itself refuses.
 
     Examples
     --------
@@ -46,6 +142,10 @@ def validate_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
     Traceback (most recent call last):
     ...
     service.core.errors.InvalidInput: ['body', 'params', 'hidden']: must be in [1, 4096]
+    >>> validate_params("greedy", {"steps": 100_000}, 4096, CostLimits(2e10, 10**6))
+    Traceback (most recent call last):
+    ...
+    service.core.errors.InvalidInput: ['body', 'params', 'steps']: ...
     """
     allowed = hyper_parameter_names(algorithm)
     unknown = [name for name in params if name not in allowed]
@@ -72,24 +172,121 @@ def validate_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
         raise InvalidInput(
             [Problem((*PARAMS_LOC, *e["loc"]), e["msg"], e["type"]) for e in error.errors()]
         ) from None
-    problems = []
-    for name, value in params.items():
-        low, high = PARAM_BOUNDS.get(name, (None, None))
-        if value is None or isinstance(value, str):
-            continue
-        if (low is not None and value < low) or (high is not None and value > high):
-            problems.append(
-                Problem((*PARAMS_LOC, name), f"must be in [{low}, {high}]", "out_of_range")
-            )
-        if name in POSITIVE and not value > 0:
-            problems.append(Problem((*PARAMS_LOC, name), "must be > 0", "out_of_range"))
+    problems = [problem for name, value in params.items() if (problem := _domain(name, value))]
     if problems:
         raise InvalidInput(problems)
+    if n_features is not None:
+        _check_cost(algorithm, params, n_features, limits)
     try:
         make_policy(algorithm, 1, **params)
     except (ValueError, TypeError) as error:
         raise InvalidInput(Problem(PARAMS_LOC, str(error), "invalid_parameters")) from None
     return dict(params)
+
+
+def _domain(name: str, value: Any) -> Problem | None:
+    """What is wrong with ``value`` as ``name`` (already of the right type), or None."""
+    if value is None:  # the parameters that take None (PLOT's radius, margin...) mean "unset"
+        return None
+    loc = (*PARAMS_LOC, name)
+    if isinstance(value, str):
+        choices = PARAM_CHOICES.get(name)
+        if choices is not None and value not in choices:
+            return Problem(loc, f"must be one of {list(choices)}", "literal_error")
+        return None
+    domain = PARAM_DOMAINS.get(name)
+    if domain is not None and value not in domain:
+        return Problem(loc, f"must be in {domain}", "out_of_range")
+    return None
+
+
+def effective_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
+    """``params`` completed with the constructor's defaults."""
+    init = inspect.signature(POLICIES[algorithm].__init__).parameters
+    defaults = {
+        name: p.default for name, p in init.items() if p.default is not inspect.Parameter.empty
+    }
+    return {**defaults, **params}
+
+
+def adam_steps(algorithm: str, params: dict[str, Any]) -> int:
+    """Adam steps per decide at most: the base model's, plus PLOT's clone's (None: 8x steps,
+    as :meth:`PLOT._optimistic_clone` reads it)."""
+    full = effective_params(algorithm, params)
+    steps = int(full["steps"])
+    if "clone_steps" not in full:
+        return steps
+    clone = full["clone_steps"]
+    return steps + (8 * steps if clone is None else int(clone))
+
+
+def training_work(algorithm: str, params: dict[str, Any], n_features: int) -> float:
+    """The estimated training work of one decide, in the units of ``max_training_work``:
+    ``adam_steps x (n_features x hidden x (batch_size + ADAM_ROWS) + STEP_WORK)``.
+
+    Examples
+    --------
+    >>> f"{training_work('plot', {}, 8):.3g}"  # 200 steps of an 8 x 40 network, minibatch 32
+    '2.04e+08'
+    """
+    full = effective_params(algorithm, params)
+    per_step = n_features * full["hidden"] * (full["batch_size"] + ADAM_ROWS) + STEP_WORK
+    return float(adam_steps(algorithm, params) * per_step)
+
+
+def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) -> int:
+    """How many numbers a checkpoint of the policy holds: the network's weights, plus
+    NeuralUCB's diagonal design (one per weight) or Neural-LinUCB's (hidden + 1)^2 design.
+
+    Examples
+    --------
+    >>> checkpoint_numbers("greedy", {"hidden": 40}, 3)  # 3*40 + 40 + 40 + 1
+    201
+    >>> checkpoint_numbers("neural_linucb", {"hidden": 40}, 3)
+    1882
+    """
+    hidden = int(effective_params(algorithm, params)["hidden"])
+    theta = n_features * hidden + 2 * hidden + 1
+    kind = POLICIES[algorithm]
+    if issubclass(kind, NeuralUCB):
+        return 2 * theta
+    if issubclass(kind, NeuralLinUCB):
+        return theta + (hidden + 1) ** 2
+    return theta
+
+
+# The parameters each estimate grows with: a refusal names them, so a client knows what to lower.
+_WORK_PARAMS = ("steps", "clone_steps", "hidden", "batch_size")
+_CHECKPOINT_PARAMS = ("hidden",)
+
+
+def _check_cost(
+    algorithm: str, params: dict[str, Any], n_features: int, limits: CostLimits | None
+) -> None:
+    limits = limits or CostLimits.from_settings(Settings())
+    allowed = hyper_parameter_names(algorithm)
+    problems = []
+    work = training_work(algorithm, params, n_features)
+    if work > limits.max_training_work:
+        msg = (
+            f"estimated training work per decide {work:.3g} (Adam steps x (features x hidden x "
+            f"(batch_size + {ADAM_ROWS}) + {STEP_WORK:g}), with {n_features} features) exceeds "
+            f"the server's max_training_work {limits.max_training_work:.3g}"
+        )
+        problems += [
+            Problem((*PARAMS_LOC, name), msg, "too_costly")
+            for name in _WORK_PARAMS
+            if name in allowed
+        ]
+    numbers = checkpoint_numbers(algorithm, params, n_features)
+    if numbers > limits.max_checkpoint_params:
+        msg = (
+            f"a checkpoint of {numbers} numbers (with {n_features} features) exceeds the "
+            f"server's max_checkpoint_params {limits.max_checkpoint_params}"
+        )
+        problems += [Problem((*PARAMS_LOC, name), msg, "too_costly") for name in _CHECKPOINT_PARAMS]
+    if problems:
+        raise InvalidInput(problems)
 
 
 def _finite(kind: Any) -> Any:

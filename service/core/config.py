@@ -38,6 +38,21 @@ class Settings(BaseSettings):
     max_batch: int = Field(1024, ge=1, description="Most applicants in one decide request.")
     max_body_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest request body (413).")
     max_outcomes_per_request: int = Field(10_000, ge=1, description="Most outcomes per feedback.")
+    # Cost bounds of a policy at creation (service.params.training_work / checkpoint_numbers):
+    # 2e10 work units are about 0.8 s of training per decide on the 2-core development machine
+    # (4.1e-11 s per unit measured there), so that one decide stays under about 1 s.
+    max_training_work: float = Field(
+        2e10,
+        gt=0,
+        description="Most estimated training work per decide: Adam steps x (features x hidden "
+        "x (batch_size + 25) + 1e6); a policy over it is refused at creation (422).",
+    )
+    max_checkpoint_params: int = Field(
+        1_000_000,
+        ge=1,
+        description="Most numbers in a policy's checkpoint (network weights and UCB design); a "
+        "policy over it is refused at creation (422).",
+    )
     # Tiny matmuls (d x 40) are slower multi-threaded: the thread pool costs more than it saves.
     torch_threads: int = Field(1, ge=1, description="torch.set_num_threads at start-up.")
     sqlite_synchronous: Literal["OFF", "NORMAL", "FULL", "EXTRA"] = Field(
