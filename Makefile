@@ -57,11 +57,15 @@ demo-serve: $(SIM)
 test: check test-deps
 	$(VENV)/bin/pytest -q --cov=service --cov=simulator --cov-report=term:skip-covered
 
-## What the browser test needs (tests/api/test_dashboard_browser.py): Debian's Chromium and its
-## driver, installed when missing (as root, as in CI). Without them the test skips, in CI it fails.
+## What the tests need beyond Python, from Debian's packages when missing (as root, as in CI):
+## Chromium and its driver (tests/api/test_dashboard_browser.py) and the PostgreSQL server, of
+## which the suite starts a throwaway cluster on a loopback port and stops it at the end
+## (tests/pg_cluster.py). Without them those tests skip; in CI they fail.
 test-deps:
 	command -v chromium >/dev/null && command -v chromedriver >/dev/null || \
 		(apt-get update && apt-get install -y chromium chromium-driver)
+	ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || \
+		(apt-get update && apt-get install -y postgresql)
 
 ## Lint, formatting, types and the import contracts; each failure stops the build.
 check: lint

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from service.core.clock import utcnow
-from service.core.errors import InvalidInput, Problem, ServiceError
+from service.core.errors import Conflict, InvalidInput, Problem, ServiceError
 from service.db.store import Store, features_to_bytes, new_id
 from service.domain import (
     DeadlineAction,
@@ -97,8 +97,14 @@ class DecisionEngine:
         return self.store.policy_stats(policy_id)
 
     # -- decide ----------------------------------------------------------------------------------
-    def decide(self, name: str, applicants: list[Any]) -> list[DecisionResult]:
+    def decide(
+        self, name: str, applicants: list[Any], request_id: str | None = None
+    ) -> list[DecisionResult]:
         """Validate, resolve overdue loans, retrain and decide, store; in the applicants' order.
+
+        ``request_id``, the client's idempotency key: if a decide with this key was stored, its
+        decisions are returned as they were (nothing is trained or stored); the same key with
+        other applicants is a 409.
 
         1. encode the applicants (a bad request changes nothing, not even deadlines);
         2. resolve the loans past the outcome deadline (learnt as defaults, or dropped);
@@ -111,6 +117,10 @@ class DecisionEngine:
             started = time.perf_counter()
             batch = live.encoder.encode(applicants)
             record = live.record
+            if request_id is not None:
+                stored = self.store.decisions_of_request(record.id, request_id)
+                if stored:
+                    return _replayed(stored, batch.X, request_id)
             with self.live.evicting_on_failure(live):
                 now = self.clock()
                 deadline = self._resolve_overdue(live, now)
@@ -134,6 +144,7 @@ class DecisionEngine:
                     batch.frozen_schema,
                     now,
                     decide_seconds=time.perf_counter() - started,
+                    request_id=request_id,
                 )
             live.freeze_schema(batch.frozen_schema)
             accepted = int(decisions.accept.sum())
@@ -264,6 +275,21 @@ def _results(decisions: Decisions, model_version: int) -> list[DecisionResult]:
         )
         for i in range(len(decisions))
     ]
+
+
+def _replayed(
+    stored: list[tuple[DecisionResult, bytes]], X: np.ndarray, request_id: str
+) -> list[DecisionResult]:
+    """A retried decide's stored decisions, if it sent the same applicants (409 otherwise)."""
+    if [features for _, features in stored] != [features_to_bytes(row) for row in X]:
+        raise Conflict(
+            Problem(
+                ("body", "request_id"),
+                f"request_id {request_id!r} was used with other applicants",
+                "request_id_reused",
+            )
+        )
+    return [result for result, _ in stored]
 
 
 def _check_size(field: str, size: int, limit: int) -> None:

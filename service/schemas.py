@@ -244,6 +244,15 @@ class DecideRequest(BaseModel):
         Field(min_length=1),
         WithJsonSchema({"type": "array", "minItems": 1, "items": _APPLICANT_JSON_SCHEMA}),
     ]
+    request_id: str | None = Field(
+        None,
+        min_length=1,
+        max_length=128,
+        pattern=r"^[A-Za-z0-9._:\-]+$",
+        description="Optional idempotency key of the client (1-128 characters of "
+        "[A-Za-z0-9._:-]): a decide with a key already stored for the policy returns the "
+        "decisions stored then; the same key with other applicants: 409.",
+    )
 
 
 class DecisionOut(BaseModel):

@@ -26,7 +26,7 @@ def two_blobs() -> tuple[np.ndarray, np.ndarray]:
 def postgres_server() -> Iterator[str]:
     """The URL of a PostgreSQL server's maintenance database: ``PLOT_TEST_POSTGRES_URL``, or a
     throwaway cluster started here (``pg_cluster``) and stopped at the end of the session.
-    Without PostgreSQL installed the test is skipped, but in CI (``CI`` set) it fails."""
+    Without PostgreSQL installed the test is skipped, but in CI (``CI=true``) it fails."""
     given = os.environ.get("PLOT_TEST_POSTGRES_URL")
     if given:
         yield given
@@ -34,7 +34,7 @@ def postgres_server() -> Iterator[str]:
     bindir = find_bindir()
     if bindir is None:
         message = "PostgreSQL is not installed (make test-deps installs it)"
-        if os.environ.get("CI"):
+        if os.environ.get("CI", "").lower() == "true":
             pytest.fail(message)
         pytest.skip(message)
     cluster = PostgresCluster(bindir).start()

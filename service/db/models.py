@@ -78,6 +78,8 @@ class DecisionRow(Base):
         Index("ix_decisions_policy_state_created", "policy_id", "state", "created_at"),
         # the dashboard's query: a policy's decisions grouped by decide batch (0002)
         Index("ix_decisions_policy_created", "policy_id", "created_at"),
+        # a decide's idempotency key (0004)
+        Index("ix_decisions_policy_request", "policy_id", "request_id"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -96,6 +98,8 @@ class DecisionRow(Base):
     state: Mapped[str] = mapped_column(String(16))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime)
     expired_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    # the client's idempotency key of the decide that made it (0004), if it gave one
+    request_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
 
 
 class OutcomeRow(Base):

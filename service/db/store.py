@@ -334,6 +334,7 @@ class Store:
         frozen_schema: dict[str, Any] | None = None,
         now: datetime | None = None,
         decide_seconds: float | None = None,
+        request_id: str | None = None,
     ) -> SyncPoint:
         """Store a decided batch in ONE transaction, committed on return; returns the new
         checkpoint's revision and last outcome id.
@@ -362,6 +363,7 @@ class Store:
                         if d.result.accept
                         else DecisionState.REJECTED,
                         "created_at": now,
+                        "request_id": request_id,
                     }
                     for d in decisions
                 ],
@@ -396,6 +398,33 @@ class Store:
                     .values(applicant_schema=frozen_schema)
                 )
         return SyncPoint(revision, last_outcome_id)
+
+    def decisions_of_request(
+        self, policy_id: int, request_id: str
+    ) -> list[tuple[DecisionResult, bytes]]:
+        """The decisions a decide with this idempotency key stored (in the applicants' order),
+        each with its features; empty if there was none."""
+        with self._read() as session:
+            rows = session.execute(
+                select(DecisionRow)
+                .where(DecisionRow.policy_id == policy_id, DecisionRow.request_id == request_id)
+                .order_by(DecisionRow.id)
+            ).scalars()
+            return [
+                (
+                    DecisionResult(
+                        row.public_id,
+                        row.accept,
+                        row.p_base,
+                        row.p_decide,
+                        row.exploratory,
+                        row.pseudo_labelled,
+                        row.model_version,
+                    ),
+                    row.features,
+                )
+                for row in rows
+            ]
 
     @staticmethod
     def _resolve_overdue(

@@ -7,7 +7,9 @@ protocol holds across the processes of one machine), driven over HTTP.
 from __future__ import annotations
 
 import itertools
+import signal
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -15,6 +17,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+import pytest
 from api_helpers import FAST, FAST_CLONE, TestClient, applicants, label
 
 from service.core.config import Settings
@@ -155,3 +158,59 @@ def test_sqlite_lock_files_sit_beside_the_database(database_url, db_path, tmp_pa
         assert http.post("/v1/policies/plot/decide", json={"applicants": [[0, 0, 0]]}).is_success
     locks = db_path.parent / f"{db_path.name}.locks"
     assert sorted(p.name for p in locks.iterdir()) == ["0.lock", "1.lock"]
+
+
+def test_sigterm_finishes_the_request_in_flight(tmp_path):
+    """Graceful shutdown: SIGTERM while a decide trains; the decide is answered, new
+    connections are refused, the process exits 0 and the decide is stored."""
+    db = f"sqlite:///{tmp_path / 'plot.db'}"
+    with spawn_server(db, log_path=tmp_path / "server.log") as server:
+        http = httpx.Client(base_url=server.url, timeout=120)
+        slow = {"steps": 10_000, "hidden": 8}  # a decide that trains for a second or more
+        assert http.post(
+            "/v1/policies", json={"name": "p", "algorithm": "greedy", "features": 3, "params": slow}
+        ).is_success
+        rng = np.random.default_rng(0)
+        batch = applicants(rng, 8)
+        decided = http.post("/v1/policies/p/decide", json={"applicants": batch}).json()
+        outcomes = [{"decision_id": d["decision_id"], "repaid": label(x)}
+                    for d, x in zip(decided["decisions"], batch, strict=True)]  # fmt: skip
+        assert http.post("/v1/feedback", json={"outcomes": outcomes}).is_success
+        answer: list[httpx.Response] = []
+        request = threading.Thread(
+            target=lambda: answer.append(
+                http.post("/v1/policies/p/decide", json={"applicants": applicants(rng, 4)})
+            )
+        )
+        request.start()
+        time.sleep(0.3)  # the decide is training
+        server.process.send_signal(signal.SIGTERM)
+        time.sleep(0.2)
+        with pytest.raises(httpx.TransportError):
+            httpx.get(f"{server.url}/healthz", timeout=2)
+        request.join(timeout=120)
+        assert answer and answer[0].status_code == 200, answer
+        assert server.process.wait(timeout=60) == 0
+    with spawn_server(db, log_path=tmp_path / "server.log") as server:
+        stats = httpx.get(f"{server.url}/v1/policies/p").json()["stats"]
+        assert stats["decisions"] == 12 and stats["model_version"] == 1
+
+
+def test_plot_server_workers(tmp_path):
+    """``plot-server --workers 2``: two processes of the app on one port, one database."""
+    db = f"sqlite:///{tmp_path / 'plot.db'}"
+    with spawn_server(db, ["--workers", "2"], log_path=tmp_path / "server.log") as server:
+        pid = server.process.pid
+        deadline = time.monotonic() + 60
+        while len(_children(pid)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert len(_children(pid)) >= 2
+        http = httpx.Client(base_url=server.url, timeout=60)
+        create_policies(http)
+        got = play([http], steps=4)
+        assert len(got) == 4 * 8 * len(POLICIES)
+
+
+def _children(pid: int) -> list[int]:
+    text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    return [int(child) for child in text.split()]

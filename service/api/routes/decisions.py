@@ -30,7 +30,9 @@ def default_policy_name(settings: Settings) -> str:
 @router.post("/decide", response_model=DecideResponse, responses=errors(404, 422))
 def default_decide(body: DecideRequest, engine: EngineDep, settings: SettingsDep) -> Response:
     """Decide with the default policy (set in the settings): no set-up call needed."""
-    return decide_response(engine.decide(default_policy_name(settings), body.applicants))
+    return decide_response(
+        engine.decide(default_policy_name(settings), body.applicants, body.request_id)
+    )
 
 
 @router.get("/v1/decisions/{decision_id}", response_model=DecisionRecordOut, responses=errors(404))

@@ -64,11 +64,12 @@ def get_policy(name: str, engine: EngineDep) -> PolicyOut:
     return policy_out(record, engine.stats(record.id))
 
 
-@router.post("/{name}/decide", response_model=DecideResponse, responses=errors(404, 422))
+@router.post("/{name}/decide", response_model=DecideResponse, responses=errors(404, 409, 422))
 def decide(name: str, body: DecideRequest, engine: EngineDep) -> Response:
     """Retrain as the policy prescribes, then decide each applicant (in order); every decision
-    is stored before the response is sent."""
-    return decide_response(engine.decide(name, body.applicants))
+    is stored before the response is sent. With ``request_id``, a retry of a stored decide
+    returns its decisions as they were (the same key with other applicants: 409)."""
+    return decide_response(engine.decide(name, body.applicants, body.request_id))
 
 
 @router.post("/{name}/feedback", response_model=FeedbackResponse, responses=errors(404, 409, 422))
