@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,7 +23,7 @@ class PLOT(Policy):
        paper; see ``coin``);
     2. pseudo set ``B~_t = {x_j : q_j = 1 and -kappa <= f_theta_t(x_j) < 0}`` (coin and base
        rejects, within a margin ``kappa`` of the boundary in logit space; ``kappa = inf`` is the
-       paper);
+       paper; with ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
 
            L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
@@ -61,6 +62,13 @@ class PLOT(Policy):
     margin
         ``kappa`` (6): only base rejects with logit ``>= -kappa`` (base probability of repayment
         ``>= sigmoid(-6) = 0.25%``) may be pseudo-labelled; None: every base reject (the paper).
+    nu
+        None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
+        if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
+        NeuralUCB's width ``sqrt(g(x)^T Z^-1 g(x) / hidden)`` of the base network's gradient
+        feature ``g``, ``Z = I + sum_i g(x_i) g(x_i)^T`` (diagonal) over the labelled points
+        as they arrive (:class:`~service.policies.neuralucb.NeuralUCB`'s design). A reject
+        like many already labelled has a small width and is not tried again; a novel one is.
     clone_weight_decay
         L2 penalty of the clone's training; None: the base model's ``weight_decay``. A stronger
         one keeps the clone from memorising a pseudo point its labelled neighbours contradict.
@@ -128,6 +136,7 @@ class PLOT(Policy):
         coin: str = "constant",
         gamma: float = 10.0,
         prior: float = 0.0,
+        nu: float | None = None,
         hidden: int = 40,
         lr: float = 0.01,
         steps: int = 100,
@@ -145,6 +154,8 @@ class PLOT(Policy):
             raise ValueError(f"coin must be 'constant', 'decay' or 'gap', got {coin!r}")
         if not (0 < gamma < math.inf):
             raise ValueError(f"gamma must be a positive finite number, got {gamma}")
+        if nu is not None and not (0 < nu < math.inf):
+            raise ValueError(f"nu must be a positive finite number or None, got {nu}")
         if not (0 <= prior < math.inf):
             raise ValueError(f"prior must be finite and >= 0, got {prior}")
         if not 0 <= epsilon <= 1:
@@ -171,6 +182,9 @@ class PLOT(Policy):
         self.coin = coin
         self.gamma = gamma
         self.prior = prior
+        self.nu = nu
+        # NeuralUCB's diagonal design of the labelled gradient features (ridge 1), if nu is set
+        self._z_diag = torch.ones_like(self._model.theta) if nu is not None else None
         self._optimistic_model = self._model
         if prior:  # the base model's fits are MAP estimates under the prior
             self._trainer = Trainer(
@@ -191,6 +205,8 @@ class PLOT(Policy):
         pseudo = coin & (base_logits < 0)
         if self.margin is not None:
             pseudo &= base_logits >= -self.margin
+        if self.nu is not None:
+            pseudo &= base_logits + self.nu * self._width(X) >= 0
         if not pseudo.any():  # the clone of an empty pseudo set is the base model
             self._optimistic_model = self._model
             return Decisions.from_logits(base_logits, base_logits, pseudo)
@@ -201,6 +217,22 @@ class PLOT(Policy):
         if self.decide_with == "selected":
             clone_logits = torch.where(pseudo, clone_logits, base_logits)
         return Decisions.from_logits(base_logits, clone_logits, pseudo)
+
+    def _width(self, X: torch.Tensor) -> torch.Tensor:
+        """NeuralUCB's width ``w(x)`` of each row under the design ``Z``."""
+        assert self._z_diag is not None
+        return (self._model.logit_gradients_squared(X, 1 / self._z_diag) / self.hidden).sqrt()
+
+    def _on_learn(self, X: torch.Tensor) -> None:
+        if self._z_diag is not None:
+            self._z_diag += self._model.squared_gradient_sum(X) / self.hidden
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {} if self._z_diag is None else {"z_diag": self._z_diag.clone()}
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        if self._z_diag is not None:
+            self._z_diag.copy_(state["z_diag"])
 
     def _coin_probability(self, base_logits: torch.Tensor) -> float | np.ndarray:
         """``epsilon_j``, the probability of each applicant's coin (see ``coin``)."""

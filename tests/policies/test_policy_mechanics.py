@@ -222,3 +222,21 @@ def test_decay_coin_is_epsilon_over_the_root_of_the_batch_index():
     assert policy._coin_probability(torch.zeros(3)) == 0.01
     share, rejects = _pseudo_share_of_rejects(policy)
     assert rejects > 50 and share < 0.1  # a constant coin of 1 would pseudo-label them all
+
+
+def test_uncertainty_band_keeps_only_rejects_within_nu_widths():
+    """``nu``: a reject is pseudo-labelled only if ``f + nu w >= 0``. A tiny nu leaves none of
+    the rejects a coin of 1 would give; a huge one all of them; the design gains each outcome
+    and travels in the checkpoint."""
+    policy = _rejecting_plot(epsilon=1.0, nu=1e-9)
+    share, rejects = _pseudo_share_of_rejects(policy)
+    assert rejects > 50 and share == 0.0
+    policy = _rejecting_plot(epsilon=1.0, nu=1e9)
+    share, rejects = _pseudo_share_of_rejects(policy)
+    assert rejects > 50 and share == 1.0
+    before = policy.state_dict()["z_diag"]
+    policy.learn(np.ones((3, 2), np.float32), np.array([1, 0, 1]))
+    gained = policy._model.squared_gradient_sum(torch.ones(3, 2)) / policy.hidden
+    assert torch.allclose(policy.state_dict()["z_diag"], before + gained)
+    assert not torch.equal(gained, torch.zeros_like(gained))
+    assert "z_diag" not in PLOT(2).state_dict()  # no band, no design: checkpoints unchanged
