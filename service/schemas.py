@@ -7,16 +7,19 @@ Unknown top-level keys are refused too, so a typo cannot silently drop an option
 
 from __future__ import annotations
 
+import re
 from datetime import datetime
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
     WithJsonSchema,
     model_validator,
 )
+from pydantic_core import PydanticCustomError
 
 from service.domain import DeadlineAction, FeedbackStatus, PolicySpec
 from service.encoding import FiniteNumber
@@ -28,6 +31,27 @@ else:  # the servable algorithms, in the registry's order (not a second list to 
     Algorithm = Literal[tuple(POLICIES)]
 MAX_FEATURES = 4096
 MAX_DEADLINE = 100 * 365 * 86400  # seconds: a century; beyond, datetime arithmetic overflows
+# The largest integer any request field takes: a signed 32-bit integer, what every database's
+# INTEGER column holds (SQLite stores up to 64 bits, PostgreSQL's INTEGER 32; 1e20 overflows
+# both, which was a 500 / 503). A cap on exploratory accepts beyond any batch size is no cap.
+MAX_INT = 2**31 - 1
+
+# C0 and C1 control characters (NUL included) and lone UTF-16 surrogates: no name, id or category
+# needs them, PostgreSQL refuses NUL in text, and a lone surrogate cannot be encoded as UTF-8 for
+# the database at all. Refused at validation, naming the field.
+_UNPRINTABLE = re.compile("[\x00-\x1f\x7f-\x9f\ud800-\udfff]")
+
+
+def _printable(value: str) -> str:
+    if _UNPRINTABLE.search(value):
+        raise PydanticCustomError(
+            "control_character", "control characters and lone surrogates are not allowed"
+        )
+    return value
+
+
+Printable = Annotated[str, AfterValidator(_printable)]
+"""A string without control characters (see ``_UNPRINTABLE``); length bounds go beside it."""
 
 _REQUEST = ConfigDict(strict=True, extra="forbid", populate_by_name=True)
 
@@ -37,9 +61,9 @@ class SchemaField(BaseModel):
 
     model_config = _REQUEST
 
-    name: str = Field(min_length=1, max_length=128)
+    name: Printable = Field(min_length=1, max_length=128)
     type: Literal["numeric", "categorical"]
-    categories: list[Annotated[str, Field(min_length=1)]] | None = Field(
+    categories: list[Annotated[Printable, Field(min_length=1, max_length=128)]] | None = Field(
         None, min_length=1, max_length=MAX_FEATURES, description="Categorical fields only."
     )
     mean: FiniteNumber | None = Field(None, description="Numeric: scaling mean (optional).")
@@ -130,7 +154,7 @@ class PolicyCreate(BaseModel):
     )
     features: Annotated[int, Field(ge=1, le=MAX_FEATURES)] | None = None
     applicant_schema: ApplicantSchema | None = Field(None, alias="schema")
-    max_exploratory: Annotated[int, Field(ge=0)] | None = Field(
+    max_exploratory: Annotated[int, Field(ge=0, le=MAX_INT)] | None = Field(
         None, description="At most this many exploratory (optimism) accepts per batch."
     )
     outcome_deadline_seconds: Annotated[FiniteNumber, Field(gt=0, le=MAX_DEADLINE)] | None = Field(
@@ -272,7 +296,7 @@ class DecideResponse(BaseModel):
 class OutcomeIn(BaseModel):
     model_config = _REQUEST
 
-    decision_id: str = Field(min_length=1, max_length=64)
+    decision_id: Printable = Field(min_length=1, max_length=64)
     repaid: bool
 
 

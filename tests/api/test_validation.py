@@ -183,6 +183,39 @@ BAD_REQUESTS = [
      ["body", "schema"], "value_error"),
     ("/v1/policies", {"name": "q", "algorithm": "plot", "features": 3, "featurs": 3}, 422,
      ["body", "featurs"], "extra_forbidden"),
+    # integers beyond any database column (1e20 was a 500 on SQLite, a 503 on PostgreSQL)
+    ("/v1/policies", {"name": "q", "algorithm": "plot", "features": 3,
+                      "max_exploratory": 10**20}, 422, ["body", "max_exploratory"],
+     "less_than_equal"),
+    ("/v1/policies", {"name": "q", "algorithm": "plot", "features": 10**20}, 422,
+     ["body", "features"], "less_than_equal"),
+    # control characters and lone surrogates in any string (NUL was a 503 on PostgreSQL)
+    ("/v1/policies", {"name": "q\u0000", "algorithm": "plot", "features": 3}, 422,
+     ["body", "name"], "string_pattern_mismatch"),
+    ("/v1/policies", {"name": "q", "algorithm": "plot", "schema": {"fields": [
+        {"name": "a\u0000b", "type": "numeric"}]}}, 422,
+     ["body", "schema", "fields", 0, "name"], "control_character"),
+    ("/v1/policies", {"name": "q", "algorithm": "plot", "schema": {"fields": [
+        {"name": "job", "type": "categorical", "categories": ["admin", "x\u001by"]}]}}, 422,
+     ["body", "schema", "fields", 0, "categories", 1], "control_character"),
+    ("/v1/policies", '{"name": "q", "algorithm": "plot", "schema": {"fields": ['
+     '{"name": "\\ud800", "type": "numeric"}]}}', 422,
+     ["body", "schema", "fields", 0, "name"], "string_unicode"),
+    ("/v1/feedback", {"outcomes": [{"decision_id": "ab\u0000", "repaid": True}]}, 422,
+     ["body", "outcomes", 0, "decision_id"], "control_character"),
+    (DECIDE_S, {"applicants": [{"age": 30, "job": "admin\u0000"}]}, 422,
+     ["body", "applicants", 0, "job"], "literal_error"),
+    # the decide's idempotency key: 1-128 of [A-Za-z0-9._:-]
+    (DECIDE_P, {"applicants": [[1.0, 2.0, 3.0]], "request_id": ""}, 422,
+     ["body", "request_id"], "string_too_short"),
+    (DECIDE_P, {"applicants": [[1.0, 2.0, 3.0]], "request_id": "x" * 129}, 422,
+     ["body", "request_id"], "string_too_long"),
+    (DECIDE_P, {"applicants": [[1.0, 2.0, 3.0]], "request_id": "a b"}, 422,
+     ["body", "request_id"], "string_pattern_mismatch"),
+    (DECIDE_P, {"applicants": [[1.0, 2.0, 3.0]], "request_id": "a\u0000"}, 422,
+     ["body", "request_id"], "string_pattern_mismatch"),
+    (DECIDE_P, {"applicants": [[1.0, 2.0, 3.0]], "request_id": 7}, 422,
+     ["body", "request_id"], "string_type"),
 ]
 # fmt: on
 
@@ -250,6 +283,14 @@ def test_bad_requests_leave_the_model_as_a_twin_without_them(open_app, tmp_path)
                 ]
             )
     assert outs[0] == outs[1]
+
+
+def test_a_well_formed_request_id_is_accepted(open_app):
+    with open_app() as client:
+        create_policy(client)
+        body = {"applicants": [[1.0, 2.0, 3.0]], "request_id": "batch-2026.01.01:7_A"}
+        response = client.post(DECIDE_P, json=body)
+        assert response.status_code == 200, response.text
 
 
 def test_nan_in_an_error_does_not_break_the_error_response(served):
