@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security.utils import get_authorization_scheme_param
 
 from service.core.config import Settings
 from service.core.errors import Problem, Unauthorized
@@ -41,14 +42,14 @@ MetricsDep = Annotated[ServiceMetrics, Depends(get_metrics)]
 _bearer = HTTPBearer(auto_error=False, description="The server's API key (PLOT_API_KEY).")
 
 
-def require_api_key(
-    settings: SettingsDep,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-) -> None:
-    """With an API key configured, demand ``Authorization: Bearer <key>`` (401 otherwise)."""
-    if settings.api_key is None:
+def check_api_key(api_key: str | None, authorization: str | None) -> None:
+    """Raise :class:`Unauthorized` unless ``authorization`` (the header's value) is
+    ``Bearer <api_key>``; nothing to check without a key. Read as :class:`HTTPBearer` reads it,
+    so the route dependency and the request gate (:mod:`service.api.middleware`) agree."""
+    if api_key is None:
         return
-    if credentials is None:
+    scheme, credentials = get_authorization_scheme_param(authorization)
+    if scheme.lower() != "bearer" or not credentials:
         raise Unauthorized(
             Problem(
                 ("header", "authorization"),
@@ -56,8 +57,19 @@ def require_api_key(
                 "missing_api_key",
             )
         )
-    if not hmac.compare_digest(credentials.credentials.encode(), settings.api_key.encode()):
+    if not hmac.compare_digest(credentials.encode(), api_key.encode()):
         raise Unauthorized(Problem(("header", "authorization"), "wrong API key", "invalid_api_key"))
+
+
+def require_api_key(
+    settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    """With an API key configured, demand ``Authorization: Bearer <key>`` (401 otherwise)."""
+    check_api_key(
+        settings.api_key,
+        None if credentials is None else f"{credentials.scheme} {credentials.credentials}",
+    )
 
 
 Authorized = [Depends(require_api_key)]

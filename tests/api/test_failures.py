@@ -1,6 +1,8 @@
 """When the database refuses a write, nothing is half-done: not in the file, not in memory.
 
-The failure is real: a SQLite trigger that aborts inserts while a flag row exists.
+The failure is real: a SQLite trigger that makes inserts fail while it exists (it writes to a
+table that does not exist: an OperationalError, as from a database that cannot write; a
+RAISE(ABORT) would be a constraint the request broke, a 409).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ def _fail_inserts_into(db_path, table: str, on: bool) -> None:
         if on:
             connection.execute(
                 f"CREATE TRIGGER fail_{table} BEFORE INSERT ON {table} "
-                "BEGIN SELECT RAISE(ABORT, 'disk on fire'); END"
+                "BEGIN INSERT INTO disk_on_fire VALUES (1); END"
             )
         else:
             connection.execute(f"DROP TRIGGER fail_{table}")

@@ -5,15 +5,25 @@ Each test names the finding of issue 9 it answers; all talk HTTP to the real app
 
 from __future__ import annotations
 
+import logging
 import math
+import os
+import sqlite3
+import threading
+import time
+from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
-from api_helpers import FAST, applicants, decide, feedback, label
+from api_helpers import FAST, applicants, create_policy, decide, feedback, label
 
 from service.core.errors import InvalidInput
 from service.params import PARAM_CHOICES, PARAM_DOMAINS, Interval
 from service.policies import POLICIES, hyper_parameter_names
+from simulator.server import spawn_server
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _create(client, algorithm, params, features=3):
@@ -176,3 +186,149 @@ def test_a_costly_default_policy_fails_start_up_not_every_decide(open_app, monke
     with pytest.raises(InvalidInput, match="training work"), open_app(default_policy=default):
         pass
 
+
+# -- database errors -----------------------------------------------------------------------------
+def _trigger(db_path, body: str | None) -> None:
+    with sqlite3.connect(db_path) as connection:
+        if body is None:
+            connection.execute("DROP TRIGGER IF EXISTS hurt")
+        else:
+            connection.execute(f"CREATE TRIGGER hurt BEFORE INSERT ON decisions BEGIN {body}; END")
+
+
+@pytest.mark.parametrize(
+    ("body", "status", "kind"),
+    [
+        # the database cannot carry the write out: an outage, monitors count it, clients retry
+        ("INSERT INTO disk_on_fire VALUES (1)", 503, "database_error"),
+        # a constraint the request broke: the client's, not an outage
+        ("SELECT RAISE(ABORT, 'constraint')", 409, "conflict"),
+    ],
+)
+def test_database_errors_are_503_only_when_the_database_fails(
+    open_app, db_path, caplog, body, status, kind
+):
+    secret = 12345.678  # an applicant value: must not reach the logs
+    with open_app() as client:
+        create_policy(client, features=2)
+        _trigger(db_path, body)
+        caplog.clear()
+        with caplog.at_level(logging.INFO):
+            response = client.post("/v1/policies/p/decide", json={"applicants": [[secret, 1.5]]})
+        _trigger(db_path, None)
+        assert response.status_code == status, response.text
+        assert response.json()["detail"][0]["type"] == kind
+        errors = [r for r in caplog.records if r.name == "service.errors"]
+        assert len(errors) == 1 and "\n" not in errors[0].getMessage()
+        for record in caplog.records:
+            text = record.getMessage() + str(record.exc_text or "")
+            assert str(secret) not in text and "[parameters" not in text, text
+        assert decide(client, [[1.0, 2.0]])[0]["accept"]  # and the policy still serves
+
+
+# -- bodies: the key first, every malformed body the one 422 -----------------------------------
+MALFORMED = [
+    (b'{"applicants": [[1.0, 2.0, \xff]]}', "invalid UTF-8"),
+    (b'{"applicants": ' + b"[" * 100_000 + b"]" * 100_000 + b"}", "nesting"),
+    (b'{"applicants": [[' + b"9" * 5000 + b", 1.0, 2.0]]}", "5000 digits"),
+    (b'{"applicants": [[1.0, 2.0, 3.0]]', "broken JSON"),
+]
+
+
+@pytest.mark.parametrize("body", [m[0] for m in MALFORMED], ids=[m[1] for m in MALFORMED])
+def test_every_malformed_body_is_the_documented_422(open_app, body):
+    with open_app(api_key="k") as client:
+        created = client.post(
+            "/v1/policies",
+            json={"name": "p", "algorithm": "greedy", "features": 3, "params": FAST},
+            headers={"Authorization": "Bearer k"},
+        )
+        assert created.status_code == 201
+        headers = {"content-type": "application/json"}
+        # without the key: 401 whatever the body (it is not even read)
+        response = client.post("/v1/policies/p/decide", content=body, headers=headers)
+        assert response.status_code == 401, response.text
+        assert response.headers["www-authenticate"] == "Bearer"
+        assert response.json()["detail"][0]["loc"] == ["header", "authorization"]
+        response = client.post(
+            "/v1/policies/p/decide", content=body, headers={**headers, "Authorization": "Bearer k"}
+        )
+        assert response.status_code == 422, response.text
+        (problem,) = response.json()["detail"]
+        assert problem["type"] == "json_invalid" and problem["loc"][0] == "body"
+        assert set(problem) == {"loc", "msg", "type"}
+
+
+def test_the_key_is_checked_before_the_size(open_app):
+    with open_app(api_key="k", max_body_bytes=100) as client:
+        body = {"applicants": [[1.0, 2.0, 3.0]] * 50}
+        assert client.post("/v1/policies/p/decide", json=body).status_code == 401
+        response = client.post(
+            "/v1/policies/p/decide", json=body, headers={"Authorization": "Bearer k"}
+        )
+        assert response.status_code == 413
+        # the probes and the docs stay open
+        assert client.get("/healthz").status_code == 200
+        assert client.get("/openapi.json").status_code == 200
+
+
+def test_a_large_body_without_the_key_is_not_parsed(tmp_path):
+    """An 8 MB decide body (far more applicants than max_batch) without the key is a 401 before
+    it is parsed: on main it was parsed and validated on the event loop first (0.75 s here,
+    /healthz stalled as long). With the key it still is: that stall is bounded by the body size
+    (printed; see RequestGate)."""
+    rows = b",".join([b"[0.123456, 1.234567, -2.345678]"] * 260_000)
+    big = b'{"applicants": [' + rows + b"]}"
+    assert len(big) < 8 * 1024 * 1024
+    with spawn_server(
+        f"sqlite:///{tmp_path / 'plot.db'}",
+        [
+            "--api-key",
+            "k",
+            "--default-policy",
+            '{"name": "p", "algorithm": "greedy", "features": 3}',
+        ],
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+        cwd=REPO,
+        log_path=tmp_path / "server.log",
+    ) as server:
+        headers = {"content-type": "application/json"}
+
+        def stall(key: str | None) -> tuple[int, float, float]:
+            """(status, seconds of the big request, worst /healthz seconds meanwhile)"""
+            done = threading.Event()
+            answer: list[tuple[int, float]] = []
+
+            def post_big() -> None:
+                auth = {} if key is None else {"Authorization": f"Bearer {key}"}
+                with httpx.Client(base_url=server.url, timeout=60) as http:
+                    started = time.perf_counter()
+                    status = http.post("/decide", content=big, headers={**headers, **auth})
+                    answer.append((status.status_code, time.perf_counter() - started))
+                done.set()
+
+            worst = 0.0
+            with httpx.Client(base_url=server.url, timeout=10) as http:
+                thread = threading.Thread(target=post_big)
+                thread.start()
+                while not done.is_set():
+                    started = time.perf_counter()
+                    assert http.get("/healthz").status_code == 200
+                    worst = max(worst, time.perf_counter() - started)
+                    time.sleep(0.005)
+                thread.join()
+            return answer[0][0], answer[0][1], worst
+
+        status, seconds, worst = stall(None)
+        print(
+            f"8 MB body without the key: {status} in {1000 * seconds:.0f} ms, worst /healthz "
+            f"{1000 * worst:.0f} ms"
+        )
+        assert status == 401
+        assert worst < 0.3  # reading 8 MB, not parsing it
+        status, seconds, worst = stall("k")
+        print(
+            f"8 MB body with the key: {status} in {1000 * seconds:.0f} ms, worst /healthz "
+            f"{1000 * worst:.0f} ms"
+        )
+        assert status == 422
