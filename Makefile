@@ -11,7 +11,7 @@ STAMP  := $(SIM)
 # The real data sets live beside the checkout (never copied in); override to point elsewhere.
 export PLOT_DATA_DIR ?= $(abspath ../shared/datasets)
 
-.PHONY: setup demo demo-serve test test-deps check lint bench grid grid-incumbent study recheck delay-study clean
+.PHONY: setup demo demo-serve test test-deps check lint bench bench-processes soak grid grid-incumbent study recheck delay-study clean
 
 $(VENV)/.installed-%: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -80,6 +80,16 @@ lint: $(DEV)
 bench: $(SIM)
 	$(PY) bench/bench_plot_step.py
 	$(PY) bench/bench_service.py
+
+## Several processes on one PostgreSQL (docs/BENCHMARKS.md): decide throughput with 1, 2 and 4
+## processes, and the soak (3 processes, 8 clients, 20 SIGKILLs, then everything acknowledged
+## checked). Each on a throwaway cluster (tests/pg_cluster.py), stopped at the end.
+bench-processes: $(DEV) test-deps
+	$(PY) tests/pg_cluster.py -- $(PY) bench/bench_processes.py --db {url}
+
+soak: $(DEV) test-deps
+	$(PY) tests/pg_cluster.py -- $(PY) -m simulator.soak --db {url} --processes 3 --clients 8 \
+		--kills 20 --log-dir runs/soak
 
 ## The grid of docs/RESULTS.md: every policy on Adult, Bank and MNIST, T = 2000, B = 32, seeds
 ## 0-4, from an accept-all first batch (cold) and from an incumbent's loan book; VW needs [dev].

@@ -104,3 +104,24 @@ def drop_database(server_url: str, name: str) -> None:
     with engine.connect() as connection:
         connection.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
     engine.dispose()
+
+
+def main(argv: list[str]) -> int:
+    """``python tests/pg_cluster.py -- COMMAND ...``: run COMMAND with a throwaway cluster up,
+    every ``{url}`` in it replaced by the URL of a fresh database there; stop it after."""
+    command = argv[argv.index("--") + 1 :] if "--" in argv else argv
+    bindir = find_bindir()
+    if bindir is None:
+        raise SystemExit("PostgreSQL is not installed (make test-deps installs it)")
+    cluster = PostgresCluster(bindir).start()
+    try:
+        url = create_database(cluster.url(), "plot")
+        return subprocess.run([part.replace("{url}", url) for part in command]).returncode
+    finally:
+        cluster.stop()
+
+
+if __name__ == "__main__":
+    import sys
+
+    raise SystemExit(main(sys.argv[1:]))

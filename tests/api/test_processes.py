@@ -25,6 +25,7 @@ from service.db.session import create_db_engine
 from service.db.store import Store
 from service.main import create_app
 from simulator.server import spawn_server
+from simulator.soak import SoakArgs, run_soak
 
 POLICIES = {
     "plot": {"algorithm": "plot", "features": 3, "params": {**FAST, **FAST_CLONE, "seed": 3}},
@@ -214,3 +215,17 @@ def test_plot_server_workers(tmp_path):
 def _children(pid: int) -> list[int]:
     text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
     return [int(child) for child in text.split()]
+
+
+def test_short_soak_loses_nothing(database_url, tmp_path):
+    """The soak (simulator/soak.py; `make soak` runs the long one): 3 processes, 4 clients, 3
+    SIGKILLs with restarts; every acknowledged decision and outcome is stored."""
+    report = run_soak(
+        SoakArgs(database_url, processes=3, clients=4, kills=3, interval_s=2.0, log_dir=tmp_path)
+    )
+    assert report.ok, report
+    assert report.kills == 3 and report.decisions > 0 and report.outcomes > 0
+    store = Store(create_db_engine(database_url))
+    for record in store.list_policies():
+        assert store.policy_stats(record.id) == store.recount_stats(record.id)
+    store.engine.dispose()
