@@ -1,0 +1,145 @@
+"""Decide throughput of several server processes on one database (docs/BENCHMARKS.md).
+
+    python tests/pg_cluster.py -- python bench/bench_processes.py --db {url}   # make bench-processes
+
+For 1, 2 and 4 processes: 4 PLOT policies (the default configuration, 20 features), 8 clients
+that each send a decide of 32 applicants to a random process (as a load balancer would), then
+the accepted outcomes to another random one, for ``--seconds``. Printed: decides per second,
+the speed-up over 1 process, HTTP p50/p99 of a decide, and the policy step alone (in process,
+the same policy and data size) for comparison. Also on a SQLite file, where the processes share
+the same protocol (flock files) but SQLite has one writer at a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from service.policies import make_policy
+from simulator.server import spawn_server
+
+FEATURES, BATCH, POLICIES, CLIENTS = 20, 32, 4, 8
+
+
+def truth(X: np.ndarray) -> np.ndarray:
+    return X[:, :3].sum(axis=1) > 0
+
+
+def policy_step_ms(batches: int = 40) -> float:
+    """The default PLOT's decide alone (train + decide), median over a run of batches."""
+    rng = np.random.default_rng(0)
+    policy = make_policy("plot", FEATURES)
+    times = []
+    for _ in range(batches):
+        X = rng.standard_normal((BATCH, FEATURES)).astype(np.float32)
+        started = time.perf_counter()
+        decisions = policy.decide(X)
+        times.append(time.perf_counter() - started)
+        policy.learn(X[decisions.accept], truth(X[decisions.accept]).astype(np.float32))
+    return 1000 * statistics.median(times[batches // 2 :])
+
+
+def measure(db: str, processes: int, seconds: float, log_dir: Path) -> dict[str, float]:
+    with contextlib.ExitStack() as stack:
+        urls = [
+            stack.enter_context(spawn_server(db, log_path=log_dir / f"s{i}.log")).url
+            for i in range(processes)
+        ]
+        tag = f"n{processes}"
+        for p in range(POLICIES):
+            body = {"name": f"{tag}-{p}", "algorithm": "plot", "features": FEATURES}
+            assert httpx.post(f"{urls[0]}/v1/policies", json=body).is_success
+        latencies: list[float] = []
+        done = threading.Event()
+        warm = threading.Event()
+        lock = threading.Lock()
+
+        def client(seed: int) -> None:
+            rng = np.random.default_rng(seed)
+            https = [httpx.Client(base_url=url, timeout=120) for url in urls]
+            while not done.is_set():
+                name = f"{tag}-{rng.integers(POLICIES)}"
+                X = rng.standard_normal((BATCH, FEATURES)).round(4)
+                started = time.perf_counter()
+                response = https[rng.integers(len(urls))].post(
+                    f"/v1/policies/{name}/decide", json={"applicants": X.tolist()}
+                )
+                elapsed = time.perf_counter() - started
+                assert response.status_code == 200, response.text
+                if warm.is_set():
+                    with lock:
+                        latencies.append(elapsed)
+                decided = response.json()["decisions"]
+                outcomes = [
+                    {"decision_id": d["decision_id"], "repaid": bool(y)}
+                    for d, y in zip(decided, truth(X), strict=True)
+                    if d["accept"]
+                ]
+                if outcomes:
+                    answer = https[rng.integers(len(urls))].post(
+                        "/v1/feedback", json={"outcomes": outcomes}
+                    )
+                    assert answer.status_code == 200, answer.text
+
+        threads = [threading.Thread(target=client, args=(s,)) for s in range(CLIENTS)]
+        for thread in threads:
+            thread.start()
+        time.sleep(min(10.0, seconds / 3))  # past the cold starts and first loads
+        warm.set()
+        time.sleep(seconds)
+        with lock:
+            count = len(latencies)
+        done.set()
+        for thread in threads:
+            thread.join()
+    ms = sorted(1000 * t for t in latencies)
+    return {
+        "per_s": count / seconds,
+        "p50": ms[len(ms) // 2],
+        "p99": ms[min(len(ms) - 1, int(0.99 * len(ms)))],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--db", required=True, help="a PostgreSQL URL (an empty database)")
+    parser.add_argument("--processes", default="1,2,4")
+    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--no-sqlite", action="store_true", help="skip the SQLite file rows")
+    args = parser.parse_args()
+    counts = [int(n) for n in args.processes.split(",")]
+    step = policy_step_ms()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        targets = [("PostgreSQL", args.db)]
+        if not args.no_sqlite:
+            targets.append(("SQLite file", f"sqlite:///{tmp}/plot.db"))
+        for label, db in targets:
+            base = None
+            for n in counts:
+                found = measure(db, n, args.seconds, Path(tmp))
+                base = base or found["per_s"]
+                rows.append((label, n, found, found["per_s"] / base))
+                print(f"{label} x{n}: {found['per_s']:.1f} decides/s", flush=True)
+    print(f"\npolicy step alone (default plot, {FEATURES} features, B = {BATCH}): {step:.1f} ms")
+    print(
+        "\n| database | processes | decides/s | speed-up | decide p50 ms | decide p99 ms |"
+        "\n|---|---|---|---|---|---|"
+    )
+    for label, n, found, speedup in rows:
+        print(
+            f"| {label} | {n} | {found['per_s']:.1f} | {speedup:.2f}x | {found['p50']:.0f} | "
+            f"{found['p99']:.0f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
