@@ -44,6 +44,17 @@ class OutcomeSource(StrEnum):
     """POST .../history, the lender's loan book"""
 
 
+class PolicyMode(StrEnum):
+    """Who lends: the policy (live) or the lender's incumbent, beside which it only watches."""
+
+    LIVE = "live"
+    """the policy's decisions are the lender's"""
+    SHADOW = "shadow"
+    """the incumbent's decisions (sent with each decide) are returned and stored as the
+    lender's; the policy's own are stored beside them (``policy_accept``) and it learns from the
+    outcomes of the incumbent's loans"""
+
+
 class DeadlineAction(StrEnum):
     """What a decide does with accepted decisions past the policy's outcome deadline."""
 
@@ -77,6 +88,10 @@ class PolicySpec:
     max_exploratory: int | None = None
     outcome_deadline_seconds: float | None = None
     deadline_action: DeadlineAction | None = None
+    # the lending controls (docs/SERVICE.md, "Lending controls"), as validated JSON
+    rules: list[dict[str, Any]] = field(default_factory=list)
+    exploration_budget: dict[str, Any] | None = None
+    mode: PolicyMode = PolicyMode.LIVE
 
 
 @dataclass(frozen=True)
@@ -93,6 +108,9 @@ class PolicyRecord:
     outcome_deadline_seconds: float | None
     deadline_action: DeadlineAction | None
     created_at: datetime
+    rules: list[dict[str, Any]] = field(default_factory=list)
+    exploration_budget: dict[str, Any] | None = None
+    mode: PolicyMode = PolicyMode.LIVE
 
 
 @dataclass(frozen=True)
@@ -127,6 +145,10 @@ class DecisionResult:
     exploratory: bool
     pseudo_labelled: bool
     model_version: int
+    rule: str | None = None  # the first hard rule the applicant failed (then never accepted)
+    # for a rejection: why, as [{"field", "effect"}] (model) or [{"rule"}] (rule); [] if accepted
+    reasons: list[dict[str, Any]] = field(default_factory=list)
+    policy_accept: bool | None = None  # shadow mode: what the policy would have done
 
 
 @dataclass(frozen=True)
@@ -151,10 +173,69 @@ class Checkpoint:
 @dataclass(frozen=True)
 class SyncPoint:
     """What a policy's stored state has reached: its checkpoint's revision (0: none yet) and
-    its highest outcome id (0: none). A live policy that has reached the same is up to date."""
+    its highest outcome id (0: none). A live policy that has reached the same is up to date.
+    ``mode`` (not compared) is the stored mode, which a process takes when it changed."""
 
     revision: int
     last_outcome_id: int
+    mode: PolicyMode = field(default=PolicyMode.LIVE, compare=False)
+
+
+@dataclass(frozen=True)
+class Spent:
+    """Exploratory accepts of an exploration budget's window: how many, and their expected loss
+    (the sum of ``1 - p_base``)."""
+
+    accepts: int
+    expected_loss: float
+
+
+@dataclass(frozen=True)
+class GroupOutcomes:
+    """A policy's decisions and outcomes for one value (or bucket) of a field."""
+
+    value: str
+    decisions: int
+    accepted: int
+    exploratory: int
+    outcomes: int
+    repaid: int
+
+    @property
+    def accept_rate(self) -> float:
+        return self.accepted / self.decisions if self.decisions else 0.0
+
+    @property
+    def repay_rate(self) -> float | None:
+        return self.repaid / self.outcomes if self.outcomes else None
+
+    @property
+    def reward(self) -> int:
+        return 2 * self.repaid - self.outcomes
+
+
+FOUR_FIFTHS = 0.8
+
+
+def accept_rate_ratios(groups: list[GroupOutcomes]) -> list[float]:
+    """Each group's accept rate over the highest group's (1 where no group accepts anyone);
+    below :data:`FOUR_FIFTHS` is the four-fifths rule's flag of adverse impact."""
+    best = max((g.accept_rate for g in groups), default=0.0)
+    return [g.accept_rate / best if best else 1.0 for g in groups]
+
+
+@dataclass(frozen=True)
+class ShadowStats:
+    """A shadow policy against the incumbent: agreement, and among the loans the incumbent
+    granted (with an outcome), the repay rate of those the policy would have accepted and of
+    those it would have rejected."""
+
+    decisions: int
+    agreed: int
+    would_accept_outcomes: int
+    would_accept_repaid: int
+    would_reject_outcomes: int
+    would_reject_repaid: int
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,10 @@ if a field has none, with the mean and (population) standard deviation of that f
 applicants of the policy's FIRST decide request (a zero std becomes 1). Those computed statistics
 are then frozen and stored with the policy, so the model always sees the same scaling: re-fitting
 them later would shift every input under a model trained on the old scale.
+
+A field declared ``"input": false`` (e.g. a protected attribute kept for monitoring outcomes by
+group) is validated and stored with the decision like the others, but never encoded: the model
+never sees it, and it takes no column.
 """
 
 from __future__ import annotations
@@ -34,9 +38,44 @@ FiniteNumber = Annotated[float, Strict(), AllowInfNan(False)]
 APPLICANTS_LOC: Loc = ("body", "applicants")
 
 
+def is_input(field: dict[str, Any]) -> bool:
+    """Whether the model sees the field (``"input": false`` fields are only stored)."""
+    return bool(field.get("input", True))
+
+
 def schema_width(schema: dict[str, Any]) -> int:
-    """The number of encoded features a schema gives: 1 per numeric, 1 per category."""
-    return sum(1 if f["type"] == "numeric" else len(f["categories"]) for f in schema["fields"])
+    """The number of encoded features a schema gives: 1 per numeric, 1 per category, of the
+    input fields."""
+    return sum(
+        1 if f["type"] == "numeric" else len(f["categories"])
+        for f in schema["fields"]
+        if is_input(f)
+    )
+
+
+@dataclass(frozen=True)
+class FeatureGroup:
+    """One input of the model, by name, and its encoded columns."""
+
+    name: str
+    columns: list[int]
+    categorical: bool = False  # a categorical field's one-hot columns
+
+
+def feature_groups(n_features: int, schema: dict[str, Any] | None) -> list[FeatureGroup]:
+    """The encoded columns of each input: a schema's input fields in order (a categorical
+    field's one-hot columns together), or ``x<i>`` per column of a vector."""
+    if schema is None:
+        return [FeatureGroup(f"x{i}", [i]) for i in range(n_features)]
+    groups, column = [], 0
+    for field in schema["fields"]:
+        if not is_input(field):
+            continue
+        categorical = field["type"] == "categorical"
+        width = len(field["categories"]) if categorical else 1
+        groups.append(FeatureGroup(field["name"], list(range(column, column + width)), categorical))
+        column += width
+    return groups
 
 
 @dataclass(frozen=True)
@@ -89,7 +128,8 @@ class ApplicantEncoder:
     def needs_statistics(self) -> bool:
         """Whether some numeric field still waits for the first batch's statistics."""
         return self.schema is not None and any(
-            f["type"] == "numeric" and f.get("mean") is None for f in self.schema["fields"]
+            f["type"] == "numeric" and f.get("mean") is None and is_input(f)
+            for f in self.schema["fields"]
         )
 
     def encode(self, applicants: list[Any]) -> EncodedBatch:
@@ -113,7 +153,7 @@ class ApplicantEncoder:
         if self.needs_statistics:
             frozen = copy.deepcopy(self.schema)
             for i, field in enumerate(frozen["fields"]):
-                if field["type"] == "numeric" and field.get("mean") is None:
+                if field["type"] == "numeric" and field.get("mean") is None and is_input(field):
                     seen = np.array([getattr(row, f"f{i}") for row in rows], dtype=np.float64)
                     std = float(seen.std())
                     field["mean"] = float(seen.mean())
@@ -123,6 +163,8 @@ class ApplicantEncoder:
         X = np.zeros((len(rows), self.n_features), dtype=np.float64)
         column, names = 0, []
         for i, field in enumerate(fields):
+            if not is_input(field):
+                continue
             values = [getattr(row, f"f{i}") for row in rows]
             if field["type"] == "numeric":
                 X[:, column] = (np.asarray(values, dtype=np.float64) - field["mean"]) / field["std"]

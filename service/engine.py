@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from service.budget import Spent, left
+from service.controls import ControlledBatch, decide_batch
 from service.core.clock import utcnow
 from service.core.errors import Conflict, InvalidInput, Problem, ServiceError
 from service.db.store import Store, features_to_bytes, new_id
@@ -23,19 +25,22 @@ from service.domain import (
     DeadlineResolution,
     DecisionResult,
     FeedbackStatus,
+    GroupOutcomes,
     HistoryLoan,
     NewDecision,
     OutcomeItem,
     OutcomeSource,
+    PolicyMode,
     PolicyRecord,
     PolicySpec,
     PolicyStats,
+    ShadowStats,
 )
 from service.encoding import APPLICANTS_LOC, schema_width
 from service.live import LivePolicies, LivePolicy, no_policy, serialise_state
 from service.metrics import ServiceMetrics
 from service.params import validate_params
-from service.policies import Decisions, post_process
+from service.rules import validate_rules
 
 
 class DecisionEngine:
@@ -80,7 +85,39 @@ class DecisionEngine:
             raise InvalidInput(Problem(("body",), "give 'features' or 'schema'", "missing"))
         if spec.outcome_deadline_seconds is not None and spec.deadline_action is None:
             spec = replace(spec, deadline_action=DeadlineAction.DROP)
+        spec = replace(spec, rules=validate_rules(spec.rules, spec.schema, n_features))
         return self.store.create_policy(spec, n_features)
+
+    def set_mode(self, name: str, mode: PolicyMode) -> PolicyRecord:
+        """Switch a policy between shadow and live; every process takes it at its next request
+        on the policy (the catch-up compares the stored mode)."""
+        record = self.record(name)
+        with self.live.hold(name):
+            self.store.set_mode(record.id, mode)
+        return self.record(name)
+
+    def groups(
+        self, name: str, field: str, edges: Sequence[float] | None = None
+    ) -> list[GroupOutcomes]:
+        """Decisions and outcomes of a schema policy by the value of ``field`` (numeric fields
+        in buckets: ``edges``, or 10 of equal width over the values seen), in the database."""
+        record = self.record(name)
+        fields = {f["name"]: f for f in (record.schema or {"fields": []})["fields"]}
+        if field not in fields:
+            raise InvalidInput(
+                Problem(("query", "field"), f"no field {field!r} in the policy's schema", "unknown")
+            )
+        numeric = fields[field]["type"] == "numeric"
+        if not numeric and edges is not None:
+            raise InvalidInput(
+                Problem(("query", "edges"), "edges apply to numeric fields", "invalid")
+            )
+        return self.store.group_outcomes(record.id, field, numeric, edges)
+
+    def shadow_stats(self, record: PolicyRecord) -> ShadowStats | None:
+        """How the policy's own decisions compare with the incumbent's (shadow decisions)."""
+        stats = self.store.shadow_stats(record.id)
+        return stats if stats.decisions else None
 
     def record(self, name: str) -> PolicyRecord:
         """The stored configuration of a policy; unknown names raise :class:`NotFound`."""
@@ -98,17 +135,23 @@ class DecisionEngine:
 
     # -- decide ----------------------------------------------------------------------------------
     def decide(
-        self, name: str, applicants: list[Any], request_id: str | None = None
+        self,
+        name: str,
+        applicants: list[Any],
+        request_id: str | None = None,
+        incumbent: Sequence[bool] | None = None,
     ) -> list[DecisionResult]:
         """Validate, resolve overdue loans, retrain and decide, store; in the applicants' order.
 
         ``request_id``, the client's idempotency key: if a decide with this key was stored, its
         decisions are returned as they were (nothing is trained or stored); the same key with
-        other applicants is a 409.
+        other applicants is a 409. ``incumbent``: a shadow policy's incumbent decisions, one per
+        applicant (required in shadow mode, refused otherwise).
 
         1. encode the applicants (a bad request changes nothing, not even deadlines);
         2. resolve the loans past the outcome deadline (learnt as defaults, or dropped);
-        3. the policy decides (it retrains first), then the lender's post-processing;
+        3. decide under the lender's controls (:func:`service.controls.decide_batch`: rules,
+           the policy, which retrains first, the post-processing, the budget, the reasons);
         4. store the decisions and the new checkpoint in one transaction;
         5. only then keep the new state (frozen statistics, pending count) and count it.
         """
@@ -117,6 +160,7 @@ class DecisionEngine:
             started = time.perf_counter()
             batch = live.encoder.encode(applicants)
             record = live.record
+            _check_incumbent(record, incumbent, len(applicants))
             if request_id is not None:
                 stored = self.store.decisions_of_request(record.id, request_id)
                 if stored:
@@ -124,8 +168,11 @@ class DecisionEngine:
             with self.live.evicting_on_failure(live):
                 now = self.clock()
                 deadline = self._resolve_overdue(live, now)
-                decisions = post_process(live.policy.decide(batch.X), live.post_processing)
-                results = _results(decisions, live.policy.model_version)
+                controlled = decide_batch(
+                    live.policy, batch.X, applicants, record, self._spent(record), incumbent
+                )
+                decisions = controlled.decisions
+                results = _results(controlled, live.policy.model_version)
                 live.reached = self.store.record_decisions(
                     record.id,
                     [
@@ -162,6 +209,28 @@ class DecisionEngine:
                     self.metrics.observe_outcomes(name, OutcomeSource.DEADLINE, resolved)
                 self.metrics.set_pending(name, live.pending)
         return results
+
+    def _spent(self, record: PolicyRecord) -> Spent:
+        """What the exploration budget's window has spent before this decide."""
+        budget = record.exploration_budget
+        if budget is None or record.mode != PolicyMode.LIVE:
+            return Spent(0, 0.0)
+        return self.store.exploration_spent(record.id, budget.get("window_batches", 1) - 1)
+
+    def exploration(self, record: PolicyRecord) -> dict[str, Any] | None:
+        """The budget's window: spent over the last ``window_batches`` decides, and what the
+        next decide may still spend (None without a budget)."""
+        budget = record.exploration_budget
+        if budget is None:
+            return None
+        window = budget.get("window_batches", 1)
+        report = left(budget, self._spent(record))
+        spent = self.store.exploration_spent(record.id, window)
+        return {
+            **report,
+            "spent_accepts": spent.accepts,
+            "spent_expected_loss": spent.expected_loss,
+        }
 
     def _resolve_overdue(self, live: LivePolicy, now: datetime) -> DeadlineResolution | None:
         """Find the loans past the deadline; with "default", learn them as defaults now (the
@@ -261,8 +330,9 @@ class DecisionEngine:
         return len(y)
 
 
-def _results(decisions: Decisions, model_version: int) -> list[DecisionResult]:
+def _results(batch: ControlledBatch, model_version: int) -> list[DecisionResult]:
     """What the client is told, one per applicant, each with a new decision id."""
+    decisions, shadow = batch.decisions, batch.policy_accept
     return [
         DecisionResult(
             new_id(),
@@ -272,9 +342,27 @@ def _results(decisions: Decisions, model_version: int) -> list[DecisionResult]:
             bool(decisions.exploratory[i]),
             bool(decisions.pseudo_labelled[i]),
             model_version,
+            batch.rule[i],
+            batch.reasons[i],
+            None if shadow is None else bool(shadow[i]),
         )
         for i in range(len(decisions))
     ]
+
+
+def _check_incumbent(record: PolicyRecord, incumbent: Sequence[bool] | None, n: int) -> None:
+    """A shadow policy's decide needs the incumbent's decisions, one per applicant; a live
+    policy's takes none (422 naming ``body.incumbent``)."""
+    shadow = record.mode == PolicyMode.SHADOW
+    message = None
+    if shadow and incumbent is None:
+        message = "a shadow policy's decide needs 'incumbent': one decision per applicant"
+    elif not shadow and incumbent is not None:
+        message = "'incumbent' is for shadow policies (mode 'shadow')"
+    elif incumbent is not None and len(incumbent) != n:
+        message = f"'incumbent' has {len(incumbent)} decisions for {n} applicants"
+    if message is not None:
+        raise InvalidInput(Problem(("body", "incumbent"), message, "invalid_incumbent"))
 
 
 def _replayed(

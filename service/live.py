@@ -54,7 +54,7 @@ from service.db.store import Store
 from service.domain import Checkpoint, LabelledRows, PolicyRecord, SyncPoint
 from service.encoding import ApplicantEncoder
 from service.metrics import ServiceMetrics
-from service.policies import Policy, PostProcessing, make_policy
+from service.policies import Policy, make_policy
 
 log = logging.getLogger("service.engine")
 
@@ -72,11 +72,6 @@ class LivePolicy:
     # the highest outcome id it has learnt (restored or learnt); see Store.sync_point
     reached: SyncPoint
     valid: bool = True  # False once evicted: a thread that waited on the lock must reload
-
-    @property
-    def post_processing(self) -> PostProcessing:
-        """What the lender applies to this policy's decisions (its stored options)."""
-        return PostProcessing(max_exploratory=self.record.max_exploratory)
 
     def freeze_schema(self, schema: dict[str, Any] | None) -> None:
         """Adopt the applicant statistics just frozen (and stored) by a first batch."""
@@ -234,6 +229,8 @@ class LivePolicies:
         """Bring ``live`` up to what is stored, if another process moved it on (its database
         lock is held): take a newer checkpoint and the rows it covers, learn later outcomes."""
         stored = self.store.sync_point(live.record.id)
+        if stored.mode != live.record.mode:  # switched (shadow <-> live) by some process
+            live.record = replace(live.record, mode=stored.mode)
         if stored == live.reached:
             return
         record = live.record

@@ -21,7 +21,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from service.domain import DeadlineAction, FeedbackStatus, PolicySpec
+from service.domain import DeadlineAction, FeedbackStatus, PolicyMode, PolicySpec
 from service.encoding import FiniteNumber
 from service.policies import POLICIES
 
@@ -66,6 +66,11 @@ class SchemaField(BaseModel):
     categories: list[Annotated[Printable, Field(min_length=1, max_length=128)]] | None = Field(
         None, min_length=1, max_length=MAX_FEATURES, description="Categorical fields only."
     )
+    input: bool = Field(
+        True,
+        description="False: validated and stored with each decision but never given to the "
+        "model (e.g. a protected attribute kept to monitor outcomes by group).",
+    )
     mean: FiniteNumber | None = Field(None, description="Numeric: scaling mean (optional).")
     std: Annotated[FiniteNumber, Field(gt=0)] | None = Field(
         None,
@@ -102,10 +107,47 @@ class ApplicantSchema(BaseModel):
         names = [f.name for f in self.fields]
         if len(set(names)) != len(names):
             raise ValueError("field names must be distinct")
-        width = sum(1 if f.type == "numeric" else len(f.categories or []) for f in self.fields)
+        width = sum(
+            1 if f.type == "numeric" else len(f.categories or []) for f in self.fields if f.input
+        )
+        if width == 0:
+            raise ValueError("at least one field must be an input of the model")
         if width > MAX_FEATURES:
             raise ValueError(f"the schema encodes to {width} features, more than {MAX_FEATURES}")
         return self
+
+
+RuleValue = FiniteNumber | Annotated[Printable, Field(min_length=1, max_length=128)]
+
+
+class RuleIn(BaseModel):
+    """A hard rule (service/rules.py): applicants failing it are rejected whatever the model
+    says. ``field`` for a schema policy, ``feature`` (a column index) for a vector policy."""
+
+    model_config = _REQUEST
+
+    name: Printable = Field(min_length=1, max_length=128)
+    field: Printable | None = Field(None, min_length=1, max_length=128)
+    feature: Annotated[int, Field(ge=0, lt=MAX_FEATURES)] | None = None
+    op: Literal[">=", ">", "<=", "<", "==", "!=", "in", "not_in"]
+    value: RuleValue | Annotated[list[RuleValue], Field(min_length=1, max_length=4096)]
+
+    @model_validator(mode="after")
+    def _one_target(self) -> RuleIn:
+        if (self.field is None) == (self.feature is None):
+            raise ValueError("give exactly one of 'field' (schema) or 'feature' (vector)")
+        return self
+
+
+class ExplorationBudgetIn(BaseModel):
+    """Over the last ``window_batches`` decides, at most ``max_accepts`` exploratory accepts
+    and at most ``max_expected_loss`` of expected loss (sum of 1 - p_base) among them."""
+
+    model_config = _REQUEST
+
+    max_accepts: Annotated[int, Field(ge=0, le=MAX_INT)] | None = None
+    max_expected_loss: Annotated[FiniteNumber, Field(ge=0, le=1e12)] | None = None
+    window_batches: int = Field(1, ge=1, le=100_000)
 
 
 class PolicyCreate(BaseModel):
@@ -164,6 +206,13 @@ class PolicyCreate(BaseModel):
         None,
         description="'drop' (never learnt) or 'default' (learnt as not repaid); 'drop' if omitted.",
     )
+    rules: list[RuleIn] = Field(
+        default_factory=list, max_length=64, description="Hard rules (docs/SERVICE.md)."
+    )
+    exploration_budget: ExplorationBudgetIn | None = None
+    mode: Literal["live", "shadow"] = Field(
+        "live", description="'shadow': the incumbent decides (sent with each decide)."
+    )
 
     @model_validator(mode="after")
     def _one_input_form(self) -> PolicyCreate:
@@ -181,13 +230,27 @@ class PolicyCreate(BaseModel):
             algorithm=self.algorithm,
             params=self.params,
             features=self.features,
-            schema=schema.model_dump(exclude_none=True) if schema is not None else None,
+            schema=_stored_schema(schema) if schema is not None else None,
             max_exploratory=self.max_exploratory,
             outcome_deadline_seconds=self.outcome_deadline_seconds,
             deadline_action=None
             if self.deadline_action is None
             else DeadlineAction(self.deadline_action),
+            rules=[rule.model_dump(exclude_none=True) for rule in self.rules],
+            exploration_budget=None
+            if self.exploration_budget is None
+            else self.exploration_budget.model_dump(exclude_none=True),
+            mode=PolicyMode(self.mode),
         )
+
+
+def _stored_schema(schema: ApplicantSchema) -> dict[str, Any]:
+    """The schema as stored: given options only, ``input`` only where it is false."""
+    stored = schema.model_dump(exclude_none=True)
+    for field in stored["fields"]:
+        if field.get("input", True):
+            field.pop("input", None)
+    return stored
 
 
 class PolicyStatsOut(BaseModel):
@@ -207,6 +270,29 @@ class PolicyStatsOut(BaseModel):
     history_repaid: int = Field(0, description="Of those, the repaid ones.")
 
 
+class ExplorationOut(BaseModel):
+    """The exploration budget's window: spent over the last ``window_batches`` decides, and
+    what the next decide may still spend (null: no cap of that kind)."""
+
+    window_batches: int
+    spent_accepts: int
+    spent_expected_loss: float
+    left_accepts: int | None
+    left_expected_loss: float | None
+
+
+class ShadowOut(BaseModel):
+    """A shadow policy against the incumbent: agreement, and among the incumbent's loans with an
+    outcome, the repay rate of those the policy would have accepted and would have rejected."""
+
+    decisions: int
+    agreement: float
+    would_accept_outcomes: int
+    would_accept_repay_rate: float | None
+    would_reject_outcomes: int
+    would_reject_repay_rate: float | None
+
+
 class PolicyOut(BaseModel):
     model_config = ConfigDict(populate_by_name=True, serialize_by_alias=True)
 
@@ -219,7 +305,40 @@ class PolicyOut(BaseModel):
     outcome_deadline_seconds: float | None
     deadline_action: str | None
     created_at: datetime
+    rules: list[dict[str, Any]] = Field(default_factory=list)
+    exploration_budget: dict[str, Any] | None = None
+    mode: Literal["live", "shadow"] = "live"
     stats: PolicyStatsOut
+    exploration: ExplorationOut | None = None
+    shadow: ShadowOut | None = None
+
+
+class PolicyPatch(BaseModel):
+    """PATCH /v1/policies/{name}: switch between shadow and live."""
+
+    model_config = _REQUEST
+
+    mode: Literal["live", "shadow"]
+
+
+class GroupOut(BaseModel):
+    value: str = Field(description="The field's value, or a numeric bucket '[a, b)'.")
+    decisions: int
+    accepted: int
+    accept_rate: float
+    exploratory_accepts: int
+    outcomes: int
+    repaid: int
+    repay_rate: float | None
+    reward: int
+    accept_rate_ratio: float = Field(description="To the group with the highest accept rate.")
+    below_four_fifths: bool = Field(description="accept_rate_ratio < 0.8 (the four-fifths rule).")
+
+
+class GroupsOut(BaseModel):
+    field: str
+    groups: list[GroupOut]
+    next: int | None = Field(None, description="The offset of the next page; null on the last.")
 
 
 class PolicyList(BaseModel):
@@ -268,6 +387,10 @@ class DecideRequest(BaseModel):
         Field(min_length=1),
         WithJsonSchema({"type": "array", "minItems": 1, "items": _APPLICANT_JSON_SCHEMA}),
     ]
+    incumbent: list[bool] | None = Field(
+        None,
+        description="Shadow policies: the incumbent's decision for each applicant, in order.",
+    )
     request_id: str | None = Field(
         None,
         min_length=1,
@@ -287,6 +410,15 @@ class DecisionOut(BaseModel):
     exploratory: bool = Field(description="Accepted although the base model would reject.")
     pseudo_labelled: bool = Field(description="PLOT: the point got a positive pseudo-label.")
     model_version: int
+    rule: str | None = Field(None, description="The first hard rule the applicant failed.")
+    reasons: list[dict[str, Any]] = Field(
+        default_factory=list,
+        description="A rejection's reasons: [{'field', 'effect'}] (the inputs that lowered the "
+        "base model's score most, in logit units) or [{'rule'}]; [] for an accept.",
+    )
+    policy_accept: bool | None = Field(
+        None, description="Shadow mode: what the policy would have decided."
+    )
 
 
 class DecideResponse(BaseModel):
@@ -385,6 +517,9 @@ class DecisionRecordOut(BaseModel):
     exploratory: bool
     pseudo_labelled: bool
     model_version: int
+    rule: str | None = None
+    reasons: list[dict[str, Any]] = Field(default_factory=list)
+    policy_accept: bool | None = None
     state: Literal["rejected", "pending", "resolved", "expired"]  # DecisionState but history
     created_at: datetime
     expired_at: datetime | None

@@ -83,6 +83,9 @@ class PostgresCluster:
         try:
             self._run("pg_ctl", "-D", str(self.data), "-m", "fast", "-w", "stop")
         finally:
+            keep = os.environ.get("PLOT_PG_LOG")  # where to keep the server's log, if anywhere
+            if keep:
+                shutil.copy(self.root / "log", keep)
             shutil.rmtree(self.root, ignore_errors=True)
 
 

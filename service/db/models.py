@@ -67,6 +67,10 @@ class PolicyRow(Base):
     outcome_deadline_seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
     deadline_action: Mapped[str | None] = mapped_column(String(16), nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    # the lending controls (0005): hard rules, the exploration budget, live or shadow
+    rules: Mapped[list[dict[str, Any]]] = mapped_column(JSON, default=list, server_default="[]")
+    exploration_budget: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    mode: Mapped[str] = mapped_column(String(16), default="live", server_default="live")
 
 
 class DecisionRow(Base):
@@ -100,6 +104,10 @@ class DecisionRow(Base):
     expired_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
     # the client's idempotency key of the decide that made it (0004), if it gave one
     request_id: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    # (0005) the first hard rule it failed; why it was rejected; shadow mode: the policy's call
+    rule: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    reasons: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
+    policy_accept: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
 
 
 class OutcomeRow(Base):

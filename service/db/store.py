@@ -33,16 +33,20 @@ from service.domain import (
     DeadlineResolution,
     DecisionResult,
     DecisionState,
+    GroupOutcomes,
     HistoryLoan,
     LabelledRows,
     NewDecision,
     OutcomeItem,
     OutcomeSource,
     OverdueDecisions,
+    PolicyMode,
     PolicyRecord,
     PolicySpec,
     PolicyStats,
     RecordedOutcomes,
+    ShadowStats,
+    Spent,
     StoredDecision,
     SyncPoint,
 )
@@ -126,6 +130,9 @@ def _policy_record(row: PolicyRow) -> PolicyRecord:
         row.outcome_deadline_seconds,
         None if row.deadline_action is None else DeadlineAction(row.deadline_action),
         row.created_at,
+        list(row.rules or []),
+        row.exploration_budget,
+        PolicyMode(row.mode),
     )
 
 
@@ -151,12 +158,18 @@ class Store:
         return self._locks.hold(policy_ids)
 
     def sync_point(self, policy_id: int) -> SyncPoint:
-        """The revision of the policy's checkpoint (0: none) and its highest outcome id."""
+        """The revision of the policy's checkpoint (0: none), its highest outcome id, its mode."""
         with self._read() as session:
-            revision = session.scalar(
-                select(CheckpointRow.revision).where(CheckpointRow.policy_id == policy_id)
-            )
-            return SyncPoint(revision or 0, _last_outcome_id(session, policy_id))
+            mode, revision = session.execute(
+                select(PolicyRow.mode, CheckpointRow.revision)
+                .outerjoin(CheckpointRow, CheckpointRow.policy_id == PolicyRow.id)
+                .where(PolicyRow.id == policy_id)
+            ).one()
+            return SyncPoint(revision or 0, _last_outcome_id(session, policy_id), PolicyMode(mode))
+
+    def set_mode(self, policy_id: int, mode: PolicyMode) -> None:
+        with self._write.begin() as session:
+            session.execute(update(PolicyRow).where(PolicyRow.id == policy_id).values(mode=mode))
 
     # -- health ----------------------------------------------------------------------------------
     def ping(self) -> None:
@@ -182,6 +195,9 @@ class Store:
             outcome_deadline_seconds=spec.outcome_deadline_seconds,
             deadline_action=spec.deadline_action,
             created_at=utcnow(),
+            rules=spec.rules,
+            exploration_budget=spec.exploration_budget,
+            mode=spec.mode,
         )
         try:
             with self._write.begin() as session:
@@ -420,6 +436,9 @@ class Store:
                         row.exploratory,
                         row.pseudo_labelled,
                         row.model_version,
+                        row.rule,
+                        list(row.reasons or []),
+                        row.policy_accept,
                     ),
                     row.features,
                 )
@@ -696,6 +715,101 @@ class Store:
                 ],
             )
 
+    # -- lending controls ------------------------------------------------------------------------
+    def exploration_spent(self, policy_id: int, batches: int) -> Spent:
+        """Exploratory accepts of the policy's last ``batches`` decides, and their expected loss
+        (the sum of 1 - p_base)."""
+        if batches <= 0:
+            return Spent(0, 0.0)
+        created = DecisionRow.created_at
+        recent = (
+            select(created)
+            .where(DecisionRow.policy_id == policy_id, DecisionRow.state != HISTORY)
+            .group_by(created)
+            .order_by(created.desc())
+            .limit(batches)
+            .subquery()
+        )
+        with self._read() as session:
+            count, loss = session.execute(
+                select(func.count(), func.coalesce(func.sum(1.0 - DecisionRow.p_base), 0.0)).where(
+                    DecisionRow.policy_id == policy_id,
+                    DecisionRow.accept,
+                    DecisionRow.exploratory,
+                    created.in_(select(recent.c.created_at)),
+                )
+            ).one()
+        return Spent(int(count), float(loss))
+
+    def group_outcomes(
+        self, policy_id: int, field: str, numeric: bool, edges: Sequence[float] | None = None
+    ) -> list[GroupOutcomes]:
+        """The policy's decisions (imported loans left out) grouped by the applicant's value of
+        ``field``, summed in the database; a numeric field by buckets ``[e_i, e_i+1)`` of
+        ``edges`` (10 of equal width over the values seen if None)."""
+        raw = DecisionRow.applicant[field]
+        where = (DecisionRow.policy_id == policy_id, DecisionRow.state != HISTORY)
+        labels: list[str] = []
+        if numeric:
+            value = raw.as_float()
+            if edges is None:
+                with self._read() as session:
+                    low, high = session.execute(
+                        select(func.min(value), func.max(value)).where(*where)
+                    ).one()
+                if low is None:
+                    return []
+                width = (float(high) - float(low)) / 10 or 1.0
+                edges = [float(low) + width * k for k in range(1, 10)]
+            bounds = [float("-inf"), *edges, float("inf")]
+            labels = [f"[{a:g}, {b:g})" for a, b in itertools.pairwise(bounds)]
+            key: Any = case(*((value < edge, k) for k, edge in enumerate(edges)), else_=len(edges))
+        else:
+            key = raw.as_string()
+        ones = lambda condition: func.coalesce(func.sum(case((condition, 1), else_=0)), 0)  # noqa: E731
+        query = (
+            select(
+                key.label("key"),
+                func.count(),
+                ones(DecisionRow.accept),
+                ones(DecisionRow.accept & DecisionRow.exploratory),
+                ones(OutcomeRow.id.is_not(None)),
+                ones(OutcomeRow.repaid.is_(True)),
+            )
+            .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
+            .where(*where)
+            .group_by(key)
+            .order_by(key)
+        )
+        with self._read() as session:
+            rows = session.execute(query).all()
+        return [
+            GroupOutcomes(
+                labels[int(k)] if numeric else str(k), int(n), int(a), int(e), int(o), int(r)
+            )
+            for k, n, a, e, o, r in rows
+        ]
+
+    def shadow_stats(self, policy_id: int) -> ShadowStats:
+        """The policy's shadow decisions against the incumbent's (a scan of its decisions)."""
+        would = DecisionRow.policy_accept
+        has_outcome = OutcomeRow.id.is_not(None)
+        ones = lambda condition: func.coalesce(func.sum(case((condition, 1), else_=0)), 0)  # noqa: E731
+        with self._read() as session:
+            row = session.execute(
+                select(
+                    func.count(),
+                    ones(would == DecisionRow.accept),
+                    ones(would.is_(True) & has_outcome),
+                    ones(would.is_(True) & OutcomeRow.repaid.is_(True)),
+                    ones(would.is_(False) & has_outcome),
+                    ones(would.is_(False) & OutcomeRow.repaid.is_(True)),
+                )
+                .outerjoin(OutcomeRow, OutcomeRow.decision_id == DecisionRow.id)
+                .where(DecisionRow.policy_id == policy_id, would.is_not(None))
+            ).one()
+        return ShadowStats(*(int(v) for v in row))
+
     # -- audit -----------------------------------------------------------------------------------
     def get_decision(self, public_id: str) -> dict[str, Any] | None:
         """The audit record of one decision (features decoded), or None."""
@@ -724,6 +838,9 @@ class Store:
             "exploratory": decision.exploratory,
             "pseudo_labelled": decision.pseudo_labelled,
             "model_version": decision.model_version,
+            "rule": decision.rule,
+            "reasons": list(decision.reasons or []),
+            "policy_accept": decision.policy_accept,
             "state": decision.state,
             "created_at": decision.created_at,
             "expired_at": decision.expired_at,

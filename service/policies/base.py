@@ -223,6 +223,16 @@ class Policy(ABC):
         """The base model's probability of repayment for each row."""
         return torch.sigmoid(self._model.logits(self._as_features(X))).numpy()
 
+    def base_logits(self, X: np.ndarray | torch.Tensor) -> np.ndarray:
+        """The base model's logit ``f(x)`` for each row (reasons compare these)."""
+        return self._model.logits(self._as_features(X)).numpy().astype(np.float64)
+
+    def labelled_mean(self) -> np.ndarray:
+        """The mean of the labelled rows learnt so far (zeros before any)."""
+        if self._buffer.n == 0:
+            return np.zeros(self.n_features, np.float32)
+        return self._buffer.labelled_X.mean(dim=0).numpy()
+
     # -- for subclasses ------------------------------------------------------------------------
     @abstractmethod
     def _decide(self, X: torch.Tensor) -> Decisions:

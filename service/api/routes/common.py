@@ -4,17 +4,24 @@ from __future__ import annotations
 
 from fastapi import Response
 
-from service.domain import DecisionResult, PolicyRecord, PolicyStats
+from service.domain import DecisionResult, PolicyRecord, ShadowStats
+from service.engine import DecisionEngine
 from service.schemas import (
     DecideResponse,
     DecisionOut,
     ErrorResponse,
+    ExplorationOut,
     PolicyOut,
     PolicyStatsOut,
+    ShadowOut,
 )
 
 
-def policy_out(record: PolicyRecord, stats: PolicyStats) -> PolicyOut:
+def policy_out(record: PolicyRecord, engine: DecisionEngine) -> PolicyOut:
+    """The policy as GET returns it: configuration, counters, and the controls' state."""
+    stats = engine.stats(record.id)
+    exploration = engine.exploration(record)
+    shadow = engine.shadow_stats(record)
     return PolicyOut(
         name=record.name,
         algorithm=record.algorithm,
@@ -25,7 +32,26 @@ def policy_out(record: PolicyRecord, stats: PolicyStats) -> PolicyOut:
         outcome_deadline_seconds=record.outcome_deadline_seconds,
         deadline_action=record.deadline_action,
         created_at=record.created_at,
+        rules=record.rules,
+        exploration_budget=record.exploration_budget,
+        mode=record.mode.value,
         stats=PolicyStatsOut(**vars(stats), reward=stats.reward),
+        exploration=None if exploration is None else ExplorationOut(**exploration),
+        shadow=None if shadow is None else _shadow_out(shadow),
+    )
+
+
+def _shadow_out(stats: ShadowStats) -> ShadowOut:
+    def rate(repaid: int, outcomes: int) -> float | None:
+        return repaid / outcomes if outcomes else None
+
+    return ShadowOut(
+        decisions=stats.decisions,
+        agreement=stats.agreed / stats.decisions,
+        would_accept_outcomes=stats.would_accept_outcomes,
+        would_accept_repay_rate=rate(stats.would_accept_repaid, stats.would_accept_outcomes),
+        would_reject_outcomes=stats.would_reject_outcomes,
+        would_reject_repay_rate=rate(stats.would_reject_repaid, stats.would_reject_outcomes),
     )
 
 

@@ -27,11 +27,13 @@ def default_policy_name(settings: Settings) -> str:
     return json.loads(settings.default_policy)["name"]
 
 
-@router.post("/decide", response_model=DecideResponse, responses=errors(404, 422))
+@router.post("/decide", response_model=DecideResponse, responses=errors(404, 409, 422))
 def default_decide(body: DecideRequest, engine: EngineDep, settings: SettingsDep) -> Response:
     """Decide with the default policy (set in the settings): no set-up call needed."""
     return decide_response(
-        engine.decide(default_policy_name(settings), body.applicants, body.request_id)
+        engine.decide(
+            default_policy_name(settings), body.applicants, body.request_id, body.incumbent
+        )
     )
 
 

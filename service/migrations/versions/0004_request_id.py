@@ -27,5 +27,4 @@ def upgrade() -> None:
 
 def downgrade() -> None:
     op.drop_index("ix_decisions_policy_request", table_name="decisions")
-    with op.batch_alter_table("decisions") as batch:
-        batch.drop_column("request_id")
+    op.drop_column("decisions", "request_id")  # not batch: see 0005's downgrade
