@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .base import Dataset, encode_table, require_file, resolve_data_dir
+from .base import Dataset, encode_table, raw_table, require_file, resolve_data_dir
 
 ADULT_SOURCE = "https://archive.ics.uci.edu/dataset/2/adult"
 ADULT_FILES = ("adult.data", "adult.test")
@@ -70,7 +70,8 @@ def load_adult(data_dir: Path | None = None) -> Dataset:
     48,842 rows (32,561 + 16,281). Positive class: income ``>50K`` (11,687 rows, 23.9%; the
     test split's trailing dot in ``>50K.`` is ignored). Features, d = 108: the 6 numeric
     columns standardised, then the 8 categoricals one-hot in sorted category order, missing
-    ``?`` kept as its own category ``"?"``.
+    ``?`` kept as its own category ``"?"``. ``raw``: those 14 columns unencoded (``age``,
+    ``sex``, ``race``... as in the file).
 
     Parameters
     ----------
@@ -88,4 +89,5 @@ def load_adult(data_dir: Path | None = None) -> Dataset:
     y = (income == ">50K").to_numpy(dtype=np.int64)
 
     X, feature_names = encode_table(table, ADULT_NUMERIC, ADULT_CATEGORICAL)
-    return Dataset(name="adult", X=X, y=y, feature_names=feature_names)
+    raw = raw_table(table, ADULT_NUMERIC, ADULT_CATEGORICAL)
+    return Dataset(name="adult", X=X, y=y, feature_names=feature_names, raw=raw)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .base import Dataset, encode_table, require_file, resolve_data_dir
+from .base import Dataset, encode_table, raw_table, require_file, resolve_data_dir
 
 BANK_SOURCE = "https://archive.ics.uci.edu/dataset/222/bank+marketing"
 BANK_FILE = "bank-additional-full.csv"
@@ -45,7 +45,8 @@ def load_bank(data_dir: Path | None = None) -> Dataset:
     41,188 rows. Positive class: ``y == "yes"`` (4,640 rows, 11.3%). ``duration`` is dropped
     (it leaks the label). Features, d = 62: the 9 numeric columns standardised (``pdays``
     keeps its 999 = "never contacted" code as a number), then the 10 categoricals one-hot in
-    sorted category order, ``"unknown"`` kept as its own category.
+    sorted category order, ``"unknown"`` kept as its own category. ``raw``: those 19 columns
+    unencoded (``age``, ``job``, ``marital``... as in the file; not ``duration``).
 
     Parameters
     ----------
@@ -68,4 +69,5 @@ def load_bank(data_dir: Path | None = None) -> Dataset:
     y = (answer == "yes").to_numpy(dtype=np.int64)
 
     X, feature_names = encode_table(table, BANK_NUMERIC, BANK_CATEGORICAL)
-    return Dataset(name="bank", X=X, y=y, feature_names=feature_names)
+    raw = raw_table(table, BANK_NUMERIC, BANK_CATEGORICAL)
+    return Dataset(name="bank", X=X, y=y, feature_names=feature_names, raw=raw)

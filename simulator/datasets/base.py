@@ -32,6 +32,11 @@ class Dataset:
         One name per column of ``X``.
     mu
         float64 ``(n,)``, the true ``P(y = 1 | x)`` where known (generated sets), else None.
+    raw
+        The applicants' columns before encoding, one row per row of ``X`` (same order, index
+        ``0..n-1``): numeric columns float64, categorical ones str (see :func:`raw_table`).
+        What a lender's systems would send by name (the replay's rules and monitored fields);
+        None where the set has none (the generated sets, MNIST, csv).
     """
 
     name: str
@@ -39,6 +44,7 @@ class Dataset:
     y: np.ndarray
     feature_names: list[str]
     mu: np.ndarray | None = None
+    raw: pd.DataFrame | None = None
 
     def __post_init__(self) -> None:
         # Fail at construction rather than deep inside a replay.
@@ -63,6 +69,13 @@ class Dataset:
             raise ValueError(
                 f"{self.name}: mu must be float64 of shape ({n},), "
                 f"got {self.mu.dtype} with shape {self.mu.shape}"
+            )
+        if self.raw is not None and (
+            len(self.raw) != n or not self.raw.index.equals(pd.RangeIndex(n))
+        ):
+            raise ValueError(
+                f"{self.name}: raw must have one row per row of X, indexed 0..{n - 1}, "
+                f"got {len(self.raw)} rows"
             )
 
     @property
@@ -173,3 +186,35 @@ def encode_table(
         return np.zeros((n, 0), dtype=np.float32), names
     X = np.ascontiguousarray(np.hstack(blocks))
     return X, names
+
+
+def raw_table(
+    frame: pd.DataFrame,
+    numeric_columns: Sequence[str],
+    categorical_columns: Sequence[str],
+    *,
+    missing_category: str = "missing",
+) -> pd.DataFrame:
+    """The columns :func:`encode_table` encodes, as values an applicant would carry.
+
+    Numeric columns as float64 (missing values stay NaN); categorical columns as the stripped
+    strings :func:`encode_table` one-hot encodes (missing values become ``missing_category``).
+    Columns in the frame's order, index ``0..n-1``.
+
+    Examples
+    --------
+    >>> frame = pd.DataFrame({"job": [" a", "b"], "age": [30, 41], "y": [1, 0]})
+    >>> raw = raw_table(frame, ["age"], ["job"])
+    >>> list(raw.columns), raw["age"].tolist(), raw["job"].tolist()
+    (['job', 'age'], [30.0, 41.0], ['a', 'b'])
+    """
+    wanted = set(numeric_columns) | set(categorical_columns)
+    columns: dict[str, pd.Series] = {}
+    for column in [c for c in frame.columns if c in wanted]:
+        series = frame[column].reset_index(drop=True)
+        if column in numeric_columns:
+            columns[column] = pd.to_numeric(series).astype(np.float64)
+        else:
+            text = series.where(series.notna(), missing_category).astype(str).str.strip()
+            columns[column] = text.astype(object)
+    return pd.DataFrame(columns, index=pd.RangeIndex(len(frame)))
