@@ -33,7 +33,12 @@ def create_db_engine(url: str, sqlite_synchronous: str = "FULL", threads: int = 
     if make_url(url).database not in (None, "", ":memory:"):
         options.update(pool_size=threads, max_overflow=threads + 4)
     if not is_sqlite(url):
-        return create_engine(url, pool_pre_ping=True, **options)
+        # A backend whose client died while it waited (on a policy's lock, say) notices within
+        # a second instead of when its wait ends; a transaction left idle is ended after 60 s.
+        checks = (
+            "-c client_connection_check_interval=1000 -c idle_in_transaction_session_timeout=60000"
+        )
+        return create_engine(url, pool_pre_ping=True, connect_args={"options": checks}, **options)
 
     engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, **options)
 

@@ -8,17 +8,19 @@ it takes and returns are the domain's (:mod:`service.domain`, re-exported here b
 
 from __future__ import annotations
 
+import functools
 import itertools
+import logging
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Any
+from typing import Any, ParamSpec, TypeVar
 
 import numpy as np
 from sqlalchemy import Engine, case, func, insert, select, text, update
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from service.core.clock import utcnow
@@ -71,6 +73,10 @@ __all__ = [  # the domain records, still importable from here
     "new_id",
 ]
 
+log = logging.getLogger("service.store")
+P = ParamSpec("P")
+R = TypeVar("R")
+
 # Rows per IN (...) list: well under every backend's bound-parameter limit.
 _CHUNK = 500
 # The decision state and outcome source of an imported loan book's rows (record_history).
@@ -95,6 +101,31 @@ def features_from_bytes(blobs: Sequence[bytes], n_features: int) -> np.ndarray:
     if not blobs:
         return np.zeros((0, n_features), np.float32)
     return np.frombuffer(b"".join(blobs), dtype="<f4").reshape(len(blobs), n_features).copy()
+
+
+# PostgreSQL's SQLSTATEs of a transaction it aborted to break a deadlock or a serialisation
+# conflict: the transaction did nothing, and running it again is the documented remedy.
+_TRANSIENT = {"40P01", "40001"}
+_ATTEMPTS = 3
+
+
+def _retried(write: Callable[P, R]) -> Callable[P, R]:
+    """Run a writing transaction again (up to 3 times) if the database aborted it as a
+    deadlock victim: all or nothing, so nothing of the failed try is left."""
+
+    @functools.wraps(write)
+    def run(*args: P.args, **kwargs: P.kwargs) -> R:
+        for attempt in range(_ATTEMPTS):
+            try:
+                return write(*args, **kwargs)
+            except OperationalError as error:
+                code = getattr(error.orig, "sqlstate", None)
+                if code not in _TRANSIENT or attempt == _ATTEMPTS - 1:
+                    raise
+                log.warning("%s: transaction aborted (%s), retrying", write.__name__, code)
+        raise AssertionError("unreachable")
+
+    return run
 
 
 def _bump(session: Session, policy_id: int, **deltas: int) -> None:
@@ -340,6 +371,7 @@ class Store:
             [r[0] for r in rows], features_from_bytes([r[1] for r in rows], n_features)
         )
 
+    @_retried
     def record_decisions(
         self,
         policy_id: int,
@@ -497,6 +529,7 @@ class Store:
                     found[public_id] = policy_id
         return found
 
+    @_retried
     def record_outcomes(
         self,
         items: Sequence[OutcomeItem],
@@ -571,7 +604,7 @@ class Store:
                     .where(DecisionRow.id.in_(chunk))
                     .values(state=DecisionState.RESOLVED)
                 )
-            for policy_id in batches:
+            for policy_id in sorted(batches):  # one row-lock order for every transaction
                 labels = [repaid for row, repaid in new if row.policy_id == policy_id]
                 # only pending decisions take an outcome (classify_outcomes)
                 _bump(
@@ -625,6 +658,7 @@ class Store:
             )
         return batch
 
+    @_retried
     def record_history(
         self,
         policy_id: int,
