@@ -8,7 +8,7 @@ import dataclasses
 import inspect
 import itertools
 import textwrap
-from typing import Any, TypeVar, get_type_hints
+from typing import Any, TypeVar, get_origin, get_type_hints
 
 T = TypeVar("T")
 
@@ -40,6 +40,9 @@ def parse_args(cls: type[T], argv: list[str] | None = None, prog: str | None = N
 
     A field named ``params`` is spelt ``--param`` (``--param k=v`` repeated reads better than
     ``--params``); ``datasets`` and ``policies`` also answer to ``--dataset`` and ``--policy``.
+    A field whose metadata has ``"parse"`` (a function of the flag's text) takes what it returns
+    (for a ``list`` field, one per repetition); a ``ValueError`` it raises is argparse's usage
+    error naming the flag (exit status 2).
     """
     parser = argparse.ArgumentParser(prog=prog, description=(cls.__doc__ or "").strip())
     hints = get_type_hints(cls)
@@ -54,7 +57,17 @@ def parse_args(cls: type[T], argv: list[str] | None = None, prog: str | None = N
             else field.default
         )
         help_text = f"{docs.get(field.name, '')} (default: {default!r})"
-        if kind is bool:
+        parse = field.metadata.get("parse")
+        if parse is not None:
+            many: dict[str, Any] = (
+                {"action": "append", "default": None}
+                if get_origin(kind) is list
+                else {"default": default}
+            )
+            parser.add_argument(
+                *flags, dest=field.name, type=_usage_error(parse), help=help_text, **many
+            )
+        elif kind is bool:
             parser.add_argument(
                 *flags,
                 dest=field.name,
@@ -76,3 +89,17 @@ def parse_args(cls: type[T], argv: list[str] | None = None, prog: str | None = N
         if namespace[field.name] is None and field.default_factory is not dataclasses.MISSING:
             namespace[field.name] = field.default_factory()
     return cls(**namespace)
+
+
+def _usage_error(parse: Any) -> Any:
+    """``parse`` with its ``ValueError`` turned into argparse's (so the message is shown as
+    ``prog: error: argument --flag: message``, not as a traceback)."""
+
+    def convert(text: str) -> Any:
+        try:
+            return parse(text)
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
+
+    convert.__name__ = getattr(parse, "__name__", "value")
+    return convert
