@@ -3,12 +3,15 @@
     python bench/plot_screen.py --datasets adult,bank,mnist --seeds 100,101 --steps 2000 \
         --policies greedy,plot,plot:margin=None --out runs/screen.jsonl
     python bench/plot_screen.py --table runs/screen.jsonl
+    python bench/plot_screen.py --trap --policies plot,plot:margin=2
 
 The PLOT study of docs/RESULTS.md chose PLOT's defaults with this on seeds 100-101, which no
-reported table uses. A run here is the experiment runner's own run
+reported table uses; its second round (docs/results/study/round2.md) screened on seeds 102-103,
+one process at a time (``--workers 1``). A run here is the experiment runner's own run
 (``simulator.runs.run_in_process``) without the full-data baseline, whose regret the screen
 does not need, so its reward equals that of ``python -m simulator experiment --first-seed 100``
-for the same cell.
+for the same cell. ``--trap`` instead runs the XOR trap that ``tests/simulator/test_protocol.py``
+asks PLOT's default to escape (seeds 0-4, 45 batches), for any policy spec.
 """
 
 from __future__ import annotations
@@ -55,15 +58,39 @@ def run(job: Job) -> dict[str, Any]:
             "start": start, **{k: record.get(k) for k in keep}}  # fmt: skip
 
 
+def trap(specs: list[str]) -> str:
+    """The XOR trap of ``tests/simulator/test_protocol.py`` for each spec, seeds 0-4: per seed the
+    share of late-cluster repayers lent to over the last third and the pseudo-labelled repayers;
+    it escapes if every seed has a share above 0.8 and at least one pseudo-labelled repayer."""
+    from simulator.specs import parse_policy
+    from simulator.xor_figure import run_trap
+
+    torch.set_num_threads(1)
+    lines = [
+        "| policy | seed 0 | seed 1 | seed 2 | seed 3 | seed 4 | escapes on all |",
+        "|---" * 7 + "|",
+    ]
+    for spec in specs:
+        algorithm, params = parse_policy(spec, {})
+        cells, escapes = [], True
+        for seed in range(5):
+            record, _, _, rate = run_trap(algorithm, seed, batches=45, steps=50, **params)
+            positives = record["pseudo_labelled_pos"] or 0
+            escapes &= rate > 0.8 and positives > 0
+            cells.append(f"{rate:.2f} / {positives}")
+        lines.append(f"| {spec} | " + " | ".join(cells) + f" | {'yes' if escapes else 'no'} |")
+    return "\n".join(lines)
+
+
 def table(records: list[dict[str, Any]]) -> str:
     """Markdown: mean ± std of reward over seeds, and the pooled pseudo-label acceptance."""
     cells: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for record in records:
         cells[(record["dataset"], record.get("start", "cold"), record["policy"])].append(record)
     lines = [
-        "| data set | start | policy | seeds | reward | accept rate | P(acc \\| pseudo, y=1) "
-        "| P(acc \\| pseudo, y=0) | ratio |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| data set | start | policy | seeds | reward | accept rate | pseudo-labelled y=1 / y=0 "
+        "| P(acc \\| pseudo, y=1) | P(acc \\| pseudo, y=0) | ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (dataset, start, policy), runs in sorted(cells.items()):
         reward = np.array([r["reward"] for r in runs])
@@ -80,8 +107,7 @@ def table(records: list[dict[str, Any]]) -> str:
         lines.append(
             f"| {dataset} | {start} | {policy} | {len(runs)} | {reward.mean():.0f} ± "
             f"{reward.std():.0f} | {np.mean([r['accept_rate'] for r in runs]):.3f} | "
-            + " | ".join(fmt)
-            + " |"
+            f"{seen[0]:.0f} / {seen[1]:.0f} | " + " | ".join(fmt) + " |"
         )
     return "\n".join(lines)
 
@@ -96,7 +122,11 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="runs/screen.jsonl")
     parser.add_argument("--table", help="only print the table of these comma-separated JSONL")
+    parser.add_argument("--trap", action="store_true", help="only run the XOR trap (seeds 0-4)")
     args = parser.parse_args()
+    if args.trap:
+        print(trap(args.policies.split(",")))
+        return
     if args.table:
         records = [
             json.loads(line)
