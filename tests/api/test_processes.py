@@ -98,18 +98,33 @@ def test_three_processes_decide_as_one(database_url, tmp_path):
         assert stats[name]["decisions"] == len(mine)
 
 
+# With a deadline so short that every decide resolves the loans still pending, in whichever
+# process it runs: two processes resolving the same overdue loans was a 500 before the lock.
+DEADLINED = {
+    "late": {
+        "algorithm": "greedy",
+        "features": 3,
+        "params": FAST,
+        "outcome_deadline_seconds": 0.001,
+        "deadline_action": "default",
+    }
+}
+
+
 def test_concurrent_clients_on_three_processes(database_url, tmp_path):
-    """6 clients at once on random processes and both policies: no 5xx, no model version
-    handed out twice, and the counters equal a recount of the rows."""
+    """6 clients at once on random processes and three policies (one resolving overdue loans
+    at every decide): no 5xx, no model version handed out twice, and the counters equal a
+    recount of the rows."""
     errors: list[str] = []
-    batches: dict[str, list[int]] = {name: [] for name in POLICIES}
+    everyone = {**POLICIES, **DEADLINED}
+    batches: dict[str, list[int]] = {name: [] for name in everyone}
     lock = threading.Lock()
 
     def client(urls: list[str], seed: int) -> None:
         rng = np.random.default_rng(seed)
         https = [httpx.Client(base_url=url, timeout=120) for url in urls]
         for _ in range(6):
-            name = list(POLICIES)[int(rng.integers(len(POLICIES)))]
+            name = list(everyone)[int(rng.integers(len(everyone)))]
             batch = applicants(rng, 4)
             response = https[int(rng.integers(3))].post(
                 f"/v1/policies/{name}/decide", json={"applicants": batch}
@@ -125,7 +140,7 @@ def test_concurrent_clients_on_three_processes(database_url, tmp_path):
                 for d, x in zip(decisions, batch, strict=True)
                 if d["accept"]
             ]
-            if outcomes:
+            if outcomes and name != "late":  # "late" gets its defaults from the deadline
                 answer = https[int(rng.integers(3))].post(
                     "/v1/feedback", json={"outcomes": outcomes}
                 )
@@ -134,6 +149,8 @@ def test_concurrent_clients_on_three_processes(database_url, tmp_path):
 
     with servers(database_url, 3, tmp_path) as urls:
         create_policies(httpx.Client(base_url=urls[0]))
+        body = {"name": "late", **DEADLINED["late"]}
+        assert httpx.post(f"{urls[0]}/v1/policies", json=body).status_code == 201
         threads = [threading.Thread(target=client, args=(urls, s)) for s in range(6)]
         for thread in threads:
             thread.start()
@@ -141,7 +158,7 @@ def test_concurrent_clients_on_three_processes(database_url, tmp_path):
             thread.join(timeout=600)
         assert not errors, errors[:3]
         store = Store(create_db_engine(database_url))
-        for name in POLICIES:
+        for name in everyone:
             trained = [v for v in batches[name] if v > 0]
             assert len(trained) == len(set(trained)), sorted(trained)
             record = store.get_policy(name)
