@@ -137,6 +137,97 @@ def best_of_grid(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _number(value: float | None, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def controls_tables(records: list[dict[str, Any]]) -> str:
+    """The replay's lending controls, run by run (simulator/controls.py): rule rejections and
+    the exploration budget's most spent window, outcomes by group of each monitored field, and
+    a shadow policy against the incumbent. "" when no record has any.
+
+    Examples
+    --------
+    >>> record = {"dataset": "adult", "policy": "plot", "seed": 0, "rule_rejects": 3,
+    ...           "controls": {"exploration_budget": None}}
+    >>> print(controls_tables([record]).splitlines()[-1])
+    | adult | plot | 0 | 3 | - | - |
+    """
+    text: list[str] = []
+    controlled = [r for r in records if "rule_rejects" in r or "exploration" in r]
+    if controlled:
+        text += [
+            "Lending controls: applicants rejected by a hard rule; the exploration budget and "
+            "the most any window of its batches spent (exploratory accepts, expected loss = "
+            "sum of 1 - p_base).",
+            "",
+            "| data set | policy | seed | rule rejects | budget | most spent in a window |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in controlled:
+            budget = r["controls"].get("exploration_budget")
+            spent = r.get("exploration")
+            text.append(
+                f"| {r['dataset']} | {run_label(r)} | {r['seed']} | {r.get('rule_rejects', '-')} "
+                f"| {'-' if budget is None else ', '.join(f'{k}={v}' for k, v in budget.items())} "
+                + (
+                    "| - |"
+                    if spent is None
+                    else f"| {spent['max_window_accepts']} accepts, "
+                    f"{spent['max_window_expected_loss']:.3f} expected loss |"
+                )
+            )
+        text.append("")
+    grouped = [r for r in records if r.get("groups")]
+    if grouped:
+        text += [
+            "Outcomes by group (GET /v1/policies/{name}/groups): ratio = accept rate over the "
+            "most accepted group's; < 4/5 flags a ratio below 0.8.",
+            "",
+            "| data set | policy | seed | field | value | decisions | accepted | accept rate "
+            "| exploratory | outcomes | repay rate | ratio | < 4/5 |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in grouped:
+            for field, table in r["groups"].items():
+                for g in table:
+                    text.append(
+                        f"| {r['dataset']} | {run_label(r)} | {r['seed']} | {field} "
+                        f"| {g['value']} | {g['decisions']} | {g['accepted']} "
+                        f"| {_number(g['accept_rate'])} | {g['exploratory_accepts']} "
+                        f"| {g['outcomes']} | {_number(g['repay_rate'])} "
+                        f"| {_number(g['accept_rate_ratio'], 2)} "
+                        f"| {'yes' if g['below_four_fifths'] else ''} |"
+                    )
+        text.append("")
+    shadowed = [r for r in records if "shadow" in r]
+    if shadowed:
+        text += [
+            "Shadow mode: the incumbent made the loans (the record's reward is theirs); the "
+            "policy's agreement with it, the repay rate of the incumbent's loans it would have "
+            "accepted and rejected, and its own decisions' reward counted with the data set's "
+            "labels (known only in simulation).",
+            "",
+            "| data set | policy | seed | decisions | agreement | would accept: outcomes, repay "
+            "rate | would reject: outcomes, repay rate | incumbent reward | policy reward |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in shadowed:
+            stats = r["shadow"] or {}  # None: no shadow decision was stored
+            would = [
+                f"{stats.get(f'would_{w}_outcomes', 0)}, "
+                f"{_number(stats.get(f'would_{w}_repay_rate'))}"
+                for w in ("accept", "reject")
+            ]
+            text.append(
+                f"| {r['dataset']} | {run_label(r)} | {r['seed']} | {stats.get('decisions', 0)} "
+                f"| {_number(stats.get('agreement'))} | {would[0]} | {would[1]} "
+                f"| {r['incumbent_reward']:.0f} | {r['shadow_policy_reward']:.0f} |"
+            )
+        text.append("")
+    return "\n".join(text)
+
+
 def write_report(records: list[dict[str, Any]], out: Path, title: str, command: str) -> None:
     """summary.md and the plots for ``records`` into ``out``."""
     accuracy = {r["dataset"]: r["baseline_accuracy"] for r in records}
@@ -156,6 +247,9 @@ def write_report(records: list[dict[str, Any]], out: Path, title: str, command: 
         "",
     ]
     text += [summary_table(records), "Best variant per algorithm:", "", best_of_grid(records)]
+    controls = controls_tables(records)
+    if controls:
+        text += ["## Lending controls", "", controls]
     (out / "summary.md").write_text("\n".join(text))
     plot_regret(records, out / "regret.png")
     plot_reward(records, out / "reward.png")
