@@ -22,9 +22,10 @@ from pydantic import ConfigDict, ValidationError, create_model
 from service.core.config import Settings
 from service.core.errors import InvalidInput, Loc, Problem
 from service.encoding import FiniteNumber
-from service.policies import POLICIES, hyper_parameter_names, make_policy
+from service.policies import POLICIES, Policy, hyper_parameter_names, make_policy
 from service.policies.neural_linucb import NeuralLinUCB
 from service.policies.neuralucb import NeuralUCB
+from service.policies.plot import PLOT
 
 PARAMS_LOC: Loc = ("body", "params")
 
@@ -85,6 +86,11 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "nu": Interval(0, 1000),
     "lam": Interval(1e-6, 1e6),
     "gamma": Interval(0, 1e6, open_low=True),
+}
+# Where a name means something else in one family: PLOT's nu is a band of NeuralUCB widths
+# (null: none), which must be positive; NeuralUCB's nu may be 0 (no bonus).
+FAMILY_DOMAINS: dict[type[Policy], dict[str, Interval]] = {
+    PLOT: {"nu": Interval(0, 1000, open_low=True)},
 }
 # The string hyper-parameters and their choices (the constructors refuse others too, but without
 # naming the parameter).
@@ -172,7 +178,9 @@ def validate_params(
         raise InvalidInput(
             [Problem((*PARAMS_LOC, *e["loc"]), e["msg"], e["type"]) for e in error.errors()]
         ) from None
-    problems = [problem for name, value in params.items() if (problem := _domain(name, value))]
+    problems = [
+        problem for name, value in params.items() if (problem := _domain(algorithm, name, value))
+    ]
     if problems:
         raise InvalidInput(problems)
     if n_features is not None:
@@ -184,7 +192,7 @@ def validate_params(
     return dict(params)
 
 
-def _domain(name: str, value: Any) -> Problem | None:
+def _domain(algorithm: str, name: str, value: Any) -> Problem | None:
     """What is wrong with ``value`` as ``name`` (already of the right type), or None."""
     if value is None:  # the parameters that take None (PLOT's radius, margin...) mean "unset"
         return None
@@ -194,10 +202,20 @@ def _domain(name: str, value: Any) -> Problem | None:
         if choices is not None and value not in choices:
             return Problem(loc, f"must be one of {list(choices)}", "literal_error")
         return None
-    domain = PARAM_DOMAINS.get(name)
+    domain = domain_of(algorithm, name)
     if domain is not None and value not in domain:
         return Problem(loc, f"must be in {domain}", "out_of_range")
     return None
+
+
+def domain_of(algorithm: str, name: str) -> Interval | None:
+    """The domain of numeric parameter ``name`` of ``algorithm``; None for a string or a name
+    without one."""
+    kind = POLICIES[algorithm]
+    for family, domains in FAMILY_DOMAINS.items():
+        if issubclass(kind, family) and name in domains:
+            return domains[name]
+    return PARAM_DOMAINS.get(name)
 
 
 def effective_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:

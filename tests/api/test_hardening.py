@@ -19,7 +19,7 @@ import pytest
 from api_helpers import FAST, applicants, create_policy, decide, feedback, label
 
 from service.core.errors import InvalidInput
-from service.params import PARAM_CHOICES, PARAM_DOMAINS, Interval
+from service.params import PARAM_CHOICES, PARAM_DOMAINS, Interval, domain_of
 from service.policies import POLICIES, hyper_parameter_names
 from simulator.server import spawn_server
 
@@ -144,10 +144,11 @@ def test_every_accepted_extreme_value_decides(client):
     for algorithm in POLICIES:
         allowed = hyper_parameter_names(algorithm)
         for name in allowed:
-            if name not in PARAM_DOMAINS:
+            domain = domain_of(algorithm, name)
+            if domain is None:
                 continue
             mode = {k: v for k, v in _MODE.get(name, {}).items() if k in allowed}
-            for value in _extremes(PARAM_DOMAINS[name]):
+            for value in _extremes(domain):
                 value = int(value) if name in _INTEGER else value
                 params = {**FAST, "steps": 3, **mode, name: value}
                 if "epsilon" in allowed and name != "epsilon":
