@@ -1,6 +1,7 @@
 """Decide throughput of several server processes on one database (docs/BENCHMARKS.md).
 
-    python tests/pg_cluster.py -- python bench/bench_processes.py --db {url}   # make bench-processes
+    make bench-processes
+    # = python tests/pg_cluster.py -- python bench/bench_processes.py --db {url}
 
 For 1, 2 and 4 processes: 4 PLOT policies (the default configuration, 20 features), 8 clients
 that each send a decide of 32 applicants to a random process (as a load balancer would), then

@@ -39,7 +39,8 @@ from service.domain import (
 from service.encoding import APPLICANTS_LOC, schema_width
 from service.live import LivePolicies, LivePolicy, no_policy, serialise_state
 from service.metrics import ServiceMetrics
-from service.params import validate_params
+from service.params import CostLimits, validate_params
+from service.policies import Decisions
 from service.rules import validate_rules
 
 
@@ -58,6 +59,9 @@ class DecisionEngine:
         The current time (aware UTC); the outcome deadline is measured with it.
     max_live
         The most policies kept in memory (:class:`~service.live.LivePolicies`).
+    cost_limits
+        The most a policy may cost per decide (refused at creation above it); None: the
+        environment's settings.
     """
 
     def __init__(
@@ -68,19 +72,24 @@ class DecisionEngine:
         max_outcomes: int = 10_000,
         clock: Callable[[], datetime] = utcnow,
         max_live: int = 256,
+        cost_limits: CostLimits | None = None,
     ):
         self.store = store
         self.metrics = metrics
         self.max_batch = max_batch
         self.max_outcomes = max_outcomes
         self.clock = clock
+        self.cost_limits = cost_limits
         self.live = LivePolicies(store, metrics, max_live)
 
     # -- policies --------------------------------------------------------------------------------
     def create_policy(self, spec: PolicySpec) -> PolicyRecord:
         """Validate and store a new policy (it is loaded at its first request)."""
         n_features = schema_width(spec.schema) if spec.schema is not None else spec.features
-        spec = replace(spec, params=validate_params(spec.algorithm, spec.params, n_features))
+        spec = replace(
+            spec,
+            params=validate_params(spec.algorithm, spec.params, n_features, self.cost_limits),
+        )
         if n_features is None:
             raise InvalidInput(Problem(("body",), "give 'features' or 'schema'", "missing"))
         if spec.outcome_deadline_seconds is not None and spec.deadline_action is None:
@@ -172,6 +181,7 @@ class DecisionEngine:
                     live.policy, batch.X, applicants, record, self._spent(record), incumbent
                 )
                 decisions = controlled.decisions
+                _check_finite(decisions, name)
                 results = _results(controlled, live.policy.model_version)
                 live.reached = self.store.record_decisions(
                     record.id,
@@ -348,6 +358,21 @@ def _results(batch: ControlledBatch, model_version: int) -> list[DecisionResult]
         )
         for i in range(len(decisions))
     ]
+
+
+def _check_finite(decisions: Decisions, name: str) -> None:
+    """Training that yields non-finite numbers (inputs near float32's limit can overflow a
+    network) is refused, nothing stored; the live copy is evicted with it (409)."""
+    if np.isfinite(decisions.p_base).all() and np.isfinite(decisions.p_decide).all():
+        return
+    raise Conflict(
+        Problem(
+            ("path", "name"),
+            f"policy {name!r}: training gave non-finite numbers (inputs too large for its "
+            "network?); nothing was decided or stored",
+            "policy_diverged",
+        )
+    )
 
 
 def _check_incumbent(record: PolicyRecord, incumbent: Sequence[bool] | None, n: int) -> None:

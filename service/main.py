@@ -17,7 +17,7 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from service.api.errors import install_error_handlers
-from service.api.middleware import BodySizeLimit, RequestLog
+from service.api.middleware import RequestGate, RequestLog
 from service.api.routes import dashboard, decisions, feedback, health, policies
 from service.core.config import Settings
 from service.core.errors import Conflict
@@ -26,6 +26,7 @@ from service.db.session import create_db_engine
 from service.db.store import Store
 from service.engine import DecisionEngine
 from service.metrics import ServiceMetrics
+from service.params import CostLimits
 from service.schemas import PolicyCreate
 
 log = logging.getLogger("service")
@@ -58,6 +59,7 @@ def _start(app: FastAPI, settings: Settings) -> None:
         settings.max_batch,
         settings.max_outcomes_per_request,
         max_live=settings.max_live_policies,
+        cost_limits=CostLimits.from_settings(settings),
     )
     default = parse_default_policy(settings)
     if default is not None and store.get_policy(default.name) is None:
@@ -97,6 +99,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
     app.include_router(dashboard.api)  # GET /v1/dashboard...: the JSON the page draws
     app.include_router(dashboard.pages)  # /dashboard: the page, its login and static files
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestGate, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestLog, metrics=app.state.metrics)  # outermost: logs 413s too
     return app

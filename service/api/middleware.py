@@ -116,10 +116,6 @@ class RequestGate:
         await _answer(send, 413, [problem])
 
 
-# The name main.py installs the gate under (it was only the size limit).
-BodySizeLimit = RequestGate
-
-
 def _routes(routes: list[BaseRoute]) -> Iterator[BaseRoute]:
     """The app's routes, those of included routers flattened (FastAPI >= 0.168 keeps an included
     router as one ``_IncludedRouter`` route whose ``original_router`` holds them; our routers

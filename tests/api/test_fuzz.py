@@ -26,20 +26,13 @@ DEFAULT_POLICY = (
     '{"name": "p", "algorithm": "plot", "features": 3, '
     '"params": {"steps": 5, "clone_steps": 10, "hidden": 8}}'
 )
-# The checks, in the config file rather than on the command line (which would override the
-# per-operation setting below): these three and no other. GET /metrics answers 401 without the
-# key like every authenticated route, but its route (service/api/routes/health.py) does not
-# document the 401 yet: the status check is off there until it does.
+# The checks, in the config file rather than on the command line: these three and no other.
 CONFIG = """\
 [checks]
 enabled = false
 not_a_server_error.enabled = true
 response_schema_conformance.enabled = true
 status_code_conformance.enabled = true
-
-[[operations]]
-include-path = "/metrics"
-checks.status_code_conformance.enabled = false
 """
 
 

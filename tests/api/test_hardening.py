@@ -333,3 +333,19 @@ def test_a_large_body_without_the_key_is_not_parsed(tmp_path):
             f"{1000 * worst:.0f} ms"
         )
         assert status == 422
+
+
+def test_training_that_diverges_is_refused_and_stores_nothing(client):
+    """Inputs at float32's edge pass validation but overflow the network: the decide that
+    trains on them is a 409 policy_diverged, not a 5xx, and stores nothing."""
+    huge = [[3e38, 3e38, -3e38]] * 4
+    assert client.post("/v1/policies", json={"name": "p", "algorithm": "greedy", "features": 3,
+                       "params": {"steps": 5, "hidden": 8}}).status_code == 201  # fmt: skip
+    decided = client.post("/v1/policies/p/decide", json={"applicants": huge}).json()["decisions"]
+    outcomes = [{"decision_id": d["decision_id"], "repaid": i % 2 == 0}
+                for i, d in enumerate(decided)]  # fmt: skip
+    assert client.post("/v1/feedback", json={"outcomes": outcomes}).status_code == 200
+    response = client.post("/v1/policies/p/decide", json={"applicants": huge})
+    assert response.status_code == 409, response.text
+    assert response.json()["detail"][0]["type"] == "policy_diverged"
+    assert client.get("/v1/policies/p").json()["stats"]["decisions"] == 4

@@ -106,7 +106,8 @@ def test_flags_docs_and_aliases():
         ["--policy", "plot", "--param", "epsilon=0.2", "--param", "radius=inf", "--spawn"],
     )
     assert (args.policies, args.params, args.spawn) == ("plot", ["epsilon=0.2", "radius=inf"], True)
-    algorithm, params = parse_policy("plot:clone_steps=100", {"epsilon": 0.2, "nu": 4})
+    # a global --param reaches the policies that take it: plot takes epsilon, not alpha
+    algorithm, params = parse_policy("plot:clone_steps=100", {"epsilon": 0.2, "alpha": 4})
     assert (algorithm, params) == ("plot", {"epsilon": 0.2, "clone_steps": 100})
     with pytest.raises(ValueError, match="unknown policy"):
         parse_policy("oracle", {})

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import Response
+from typing import Annotated
+
+from fastapi import Path, Response
 
 from service.domain import DecisionResult, PolicyRecord, ShadowStats
 from service.engine import DecisionEngine
@@ -15,6 +17,12 @@ from service.schemas import (
     PolicyStatsOut,
     ShadowOut,
 )
+
+# A policy's name in a path: what creation allows (schemas.PolicyCreate.name), so a name that
+# cannot exist (a NUL, 10 kB) is a 422 naming it before anything is looked up.
+PolicyName = Annotated[
+    str, Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
+]
 
 
 def policy_out(record: PolicyRecord, engine: DecisionEngine) -> PolicyOut:

@@ -22,7 +22,7 @@ from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 from fastapi.templating import Jinja2Templates
 
 from service.api.deps import EngineDep, SettingsDep
-from service.api.routes.common import errors
+from service.api.routes.common import PolicyName, errors
 from service.api.routes.dashboard_auth import (
     Viewer,
     end_session,
@@ -172,7 +172,7 @@ def get_overview(engine: EngineDep) -> DashboardOverview:
 
 @api.get("/policies/{name}", response_model=PolicyDashboard, responses=errors(404, 422))
 def get_policy_dashboard(
-    name: str, engine: EngineDep, points: Points = MAX_POINTS
+    name: PolicyName, engine: EngineDep, points: Points = MAX_POINTS
 ) -> PolicyDashboard:
     """One policy's figures and chart series, over its decide batches in at most ``points``
     buckets: decisions, accepts and exploratory accepts, PLOT's pseudo-labels, outcomes received

@@ -9,6 +9,7 @@ from fastapi.responses import JSONResponse
 
 from service.api.deps import Authorized, MetricsDep, StoreDep
 from service.api.errors import error_body
+from service.api.routes.common import errors
 from service.metrics import CONTENT_TYPE
 from service.schemas import Health, Readiness
 
@@ -47,7 +48,7 @@ def readyz(store: StoreDep) -> Readiness | JSONResponse:
     "/metrics",
     dependencies=Authorized,
     response_class=Response,
-    responses={200: {"content": {CONTENT_TYPE: {}}}},
+    responses={200: {"content": {CONTENT_TYPE: {}}}, **errors(401)},
 )
 def metrics(registry: MetricsDep) -> Response:
     """Prometheus text format: requests, latencies, decisions, accepts, outcomes, pending."""

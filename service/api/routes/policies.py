@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Response, status
 
 from service.api.deps import Authorized, EngineDep
-from service.api.routes.common import decide_response, errors, policy_out
+from service.api.routes.common import PolicyName, decide_response, errors, policy_out
 from service.api.routes.feedback import feedback_response, outcome_items
 from service.core.errors import InvalidInput, Problem
 from service.domain import FOUR_FIFTHS, PolicyMode, accept_rate_ratios
@@ -64,13 +64,13 @@ def list_policies(
 
 
 @router.get("/{name}", response_model=PolicyOut, responses=errors(404))
-def get_policy(name: str, engine: EngineDep) -> PolicyOut:
+def get_policy(name: PolicyName, engine: EngineDep) -> PolicyOut:
     """Configuration and stats: decisions, accepted, outcomes, pending, model_version, reward."""
     return policy_out(engine.record(name), engine)
 
 
 @router.patch("/{name}", response_model=PolicyOut, responses=errors(404, 422))
-def patch_policy(name: str, body: PolicyPatch, engine: EngineDep) -> PolicyOut:
+def patch_policy(name: PolicyName, body: PolicyPatch, engine: EngineDep) -> PolicyOut:
     """Switch the policy between ``shadow`` and ``live``: every process takes the new mode at
     its next request on the policy."""
     return policy_out(engine.set_mode(name, PolicyMode(body.mode)), engine)
@@ -78,7 +78,7 @@ def patch_policy(name: str, body: PolicyPatch, engine: EngineDep) -> PolicyOut:
 
 @router.get("/{name}/groups", response_model=GroupsOut, responses=errors(404, 422))
 def groups(
-    name: str,
+    name: PolicyName,
     engine: EngineDep,
     field: Annotated[str, Query(min_length=1, max_length=128, description="A schema field.")],
     edges: Annotated[
@@ -129,7 +129,7 @@ def _edges(text: str | None) -> list[float] | None:
 
 
 @router.post("/{name}/decide", response_model=DecideResponse, responses=errors(404, 409, 422))
-def decide(name: str, body: DecideRequest, engine: EngineDep) -> Response:
+def decide(name: PolicyName, body: DecideRequest, engine: EngineDep) -> Response:
     """Retrain as the policy prescribes, then decide each applicant (in order); every decision
     is stored before the response is sent. With ``request_id``, a retry of a stored decide
     returns its decisions as they were (the same key with other applicants: 409)."""
@@ -137,13 +137,13 @@ def decide(name: str, body: DecideRequest, engine: EngineDep) -> Response:
 
 
 @router.post("/{name}/feedback", response_model=FeedbackResponse, responses=errors(404, 409, 422))
-def policy_feedback(name: str, body: FeedbackRequest, engine: EngineDep) -> FeedbackResponse:
+def policy_feedback(name: PolicyName, body: FeedbackRequest, engine: EngineDep) -> FeedbackResponse:
     """Outcomes of this policy's decisions (an item of another policy: 404)."""
     return feedback_response(body, engine.feedback(outcome_items(body), policy_name=name))
 
 
 @router.post("/{name}/history", response_model=HistoryResponse, responses=errors(404, 413, 422))
-def import_history(name: str, body: HistoryRequest, engine: EngineDep) -> HistoryResponse:
+def import_history(name: PolicyName, body: HistoryRequest, engine: EngineDep) -> HistoryResponse:
     """Import a labelled loan book the lender decided before this policy (1 to
     max_outcomes_per_request loans, validated like decide's applicants, all or nothing): stored,
     in the policy's buffer from its next decide on, not counted as its decisions."""
