@@ -190,13 +190,18 @@ class Store:
 
     def sync_point(self, policy_id: int) -> SyncPoint:
         """The revision of the policy's checkpoint (0: none), its highest outcome id, its mode."""
-        with self._read() as session:
-            mode, revision = session.execute(
-                select(PolicyRow.mode, CheckpointRow.revision)
+        last = (
+            select(func.coalesce(func.max(OutcomeRow.id), 0))
+            .where(OutcomeRow.policy_id == policy_id)
+            .scalar_subquery()
+        )
+        with self._read() as session:  # one round trip: it runs before every request
+            mode, revision, last_outcome_id = session.execute(
+                select(PolicyRow.mode, CheckpointRow.revision, last)
                 .outerjoin(CheckpointRow, CheckpointRow.policy_id == PolicyRow.id)
                 .where(PolicyRow.id == policy_id)
             ).one()
-            return SyncPoint(revision or 0, _last_outcome_id(session, policy_id), PolicyMode(mode))
+        return SyncPoint(revision or 0, int(last_outcome_id or 0), PolicyMode(mode))
 
     def set_mode(self, policy_id: int, mode: PolicyMode) -> None:
         with self._write.begin() as session:
