@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_data import SHARED, needs_shared
 
 from simulator.datasets import (
     DATASET_NAMES,
@@ -23,19 +23,6 @@ from simulator.datasets import (
 ADULT_ROWS, ADULT_POSITIVES, ADULT_FEATURES = 48_842, 11_687, 108
 BANK_ROWS, BANK_POSITIVES, BANK_FEATURES = 41_188, 4_640, 62
 MNIST_ROWS, MNIST_FIVES, MNIST_FEATURES = 10_000, 892, 784
-
-
-def _shared_data_dir() -> Path:
-    configured = os.environ.get("PLOT_DATA_DIR")
-    if configured:
-        return Path(configured)
-    return Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
-
-
-SHARED = _shared_data_dir()
-needs_shared = pytest.mark.skipif(
-    not (SHARED / "adult" / "adult.data").is_file(), reason=f"no shared data sets at {SHARED}"
-)
 
 
 @pytest.fixture(scope="module")

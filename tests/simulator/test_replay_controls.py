@@ -6,7 +6,6 @@ talks HTTP to a real ``plot-server`` subprocess."""
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
+from shared_data import SHARED, needs_shared
 
 from simulator import replay
 from simulator.cli_args import parse_args
@@ -23,17 +23,7 @@ from simulator.replay import ControlledClient, ReplayArgs
 from simulator.server import spawn_server
 
 
-def _shared_data_dir() -> Path:
-    configured = os.environ.get("PLOT_DATA_DIR")
-    if configured:
-        return Path(configured)
-    return Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
 
-
-SHARED = _shared_data_dir()
-needs_adult = pytest.mark.skipif(
-    not (SHARED / "adult" / "adult.data").is_file(), reason=f"no shared data sets at {SHARED}"
-)
 AGE_RULE = [{"name": "adult", "field": "age", "op": ">=", "value": 25}]
 MAX_LOSS, WINDOW = 3.0, 4
 
@@ -95,7 +85,7 @@ def audit(server: str, batches: list[dict[str, Any]]) -> list[list[dict[str, Any
         return [[http.get(f"/v1/decisions/{i}").json() for i in b["ids"]] for b in batches]
 
 
-@needs_adult
+@needs_shared
 def test_adult_replay_keeps_the_rule_the_budget_and_the_group_table(
     server, cache, tmp_path, shared_data, batches
 ):
@@ -165,7 +155,7 @@ def test_adult_replay_keeps_the_rule_the_budget_and_the_group_table(
     assert saved["groups"] == record["groups"] and saved["controls"]["applicants"] == "schema"
 
 
-@needs_adult
+@needs_shared
 def test_a_schema_replay_decides_as_the_vector_replay(server, cache, tmp_path, shared_data):
     """The encoded columns as fields x<i> (mean 0, std 1) give the model the same vectors: a
     monitored field alone changes no decision."""
