@@ -22,8 +22,6 @@ from simulator.incumbent import build_history
 from simulator.replay import ControlledClient, ReplayArgs
 from simulator.server import spawn_server
 
-
-
 AGE_RULE = [{"name": "adult", "field": "age", "op": ">=", "value": 25}]
 MAX_LOSS, WINDOW = 3.0, 4
 
