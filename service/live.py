@@ -243,7 +243,7 @@ class LivePolicies:
             raise RuntimeError(  # only a checkpoint written without the lock could do this
                 f"policy {record.name}: stored checkpoint is behind the outcomes learnt here"
             )
-        if record.schema is None or checkpoint is not None:
+        if live.encoder.needs_statistics:  # another process may have frozen them since
             refreshed = self.store.get_policy(record.name)
             if refreshed is not None:
                 live.record = refreshed

@@ -27,9 +27,12 @@ from service.main import create_app
 from simulator.server import spawn_server
 from simulator.soak import SoakArgs, run_soak
 
+# "named" freezes its scaling statistics at its first decide, in whichever process serves it
+NAMED = {"fields": [{"name": name, "type": "numeric"} for name in "abc"]}
 POLICIES = {
     "plot": {"algorithm": "plot", "features": 3, "params": {**FAST, **FAST_CLONE, "seed": 3}},
     "ucb": {"algorithm": "neuralucb", "features": 3, "params": {**FAST, "seed": 4}},
+    "named": {"algorithm": "plot", "schema": NAMED, "params": {**FAST, **FAST_CLONE, "seed": 5}},
 }
 # what must be equal, bit for bit, whichever process decided
 COMPARED = ("accept", "p_base", "p_decide", "exploratory", "pseudo_labelled", "model_version")
@@ -43,6 +46,11 @@ def servers(database_url: str, n: int, log_dir: Path) -> Iterator[list[str]]:
             for i in range(n)
         ]
         yield urls
+
+
+def as_sent(name: str, batch: list[list[float]]) -> list[Any]:
+    """The applicants as the policy takes them: objects of NAMED's fields for "named"."""
+    return [dict(zip("abc", x, strict=True)) for x in batch] if name == "named" else batch
 
 
 def create_policies(http: httpx.Client | TestClient) -> None:
@@ -63,7 +71,8 @@ def play(clients: list[Any], steps: int = 10) -> list[dict[str, Any]]:
         outcomes: list[dict[str, Any]] = []
         for name in POLICIES:
             batch = applicants(rng, 8)
-            response = http.post(f"/v1/policies/{name}/decide", json={"applicants": batch})
+            sent = as_sent(name, batch)
+            response = http.post(f"/v1/policies/{name}/decide", json={"applicants": sent})
             assert response.status_code == 200, response.text
             for decision, x in zip(response.json()["decisions"], batch, strict=True):
                 decided.append({"policy": name, **decision})
@@ -126,8 +135,9 @@ def test_concurrent_clients_on_three_processes(database_url, tmp_path):
         for _ in range(6):
             name = list(everyone)[int(rng.integers(len(everyone)))]
             batch = applicants(rng, 4)
+            sent = as_sent(name, batch)
             response = https[int(rng.integers(3))].post(
-                f"/v1/policies/{name}/decide", json={"applicants": batch}
+                f"/v1/policies/{name}/decide", json={"applicants": sent}
             )
             if response.status_code != 200:
                 errors.append(response.text)
