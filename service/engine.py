@@ -202,6 +202,7 @@ class DecisionEngine:
                     now,
                     decide_seconds=time.perf_counter() - started,
                     request_id=request_id,
+                    expected=live.reached,
                 )
             live.freeze_schema(batch.frozen_schema)
             accepted = int(decisions.accept.sum())

@@ -154,15 +154,19 @@ class LivePolicies:
                 ) from error
             with self._cache_lock:
                 self._live[name] = live
-                self._evict_beyond_bound()
+                self._evict_beyond_bound(keep=name)
             return live
 
-    def _evict_beyond_bound(self) -> None:
+    def _evict_beyond_bound(self, keep: str) -> None:
         """Drop least recently used policies no request holds until at most ``max_live`` stay
-        (the cache lock is held). The database has all they knew: a later request reloads."""
+        (the cache lock is held), never ``keep``, the one just loaded for a request: the cache
+        may then overshoot while more are held (a feedback over many policies). The database
+        has all they knew: a later request reloads them."""
         for name, live in list(self._live.items()):
             if len(self._live) <= self.max_live:
                 return
+            if name == keep:
+                continue
             if live.lock.acquire(blocking=False):
                 live.valid = False
                 del self._live[name]
@@ -207,10 +211,15 @@ class LivePolicies:
         in the database) taken in the given (policy-id) order and held for the block."""
         while True:
             held: list[LivePolicy] = []
-            for name in names:
-                live = self.get(name)
-                live.lock.acquire()
-                held.append(live)
+            try:
+                for name in names:
+                    live = self.get(name)
+                    live.lock.acquire()
+                    held.append(live)
+            except BaseException:  # a later policy cannot be loaded: let the earlier ones go
+                for live in reversed(held):
+                    live.lock.release()
+                raise
             if all(live.valid for live in held):
                 break
             for live in reversed(held):
@@ -240,9 +249,12 @@ class LivePolicies:
         if stored.revision != live.reached.revision:
             checkpoint = self.store.latest_checkpoint(record.id)
         if checkpoint is not None and checkpoint.last_outcome_id < after:
-            raise RuntimeError(  # only a checkpoint written without the lock could do this
-                f"policy {record.name}: stored checkpoint is behind the outcomes learnt here"
-            )
+            # This copy was loaded without the lock and read rows stored after a checkpoint it
+            # did not read: rebuild it from what is stored now (the lock is held: consistent).
+            fresh = self._load(record.name)
+            live.record, live.policy, live.encoder = fresh.record, fresh.policy, fresh.encoder
+            live.reached, live.pending = fresh.reached, fresh.pending
+            return
         if live.encoder.needs_statistics:  # another process may have frozen them since
             refreshed = self.store.get_policy(record.name)
             if refreshed is not None:
@@ -275,6 +287,10 @@ class LivePolicies:
         checkpoint = self.store.latest_checkpoint(record.id)
         rows = self.store.labelled_rows(record.id, record.n_features)
         restored = _apply(policy, checkpoint, rows)
+        # The configuration read again, last: a first decide or import that another process
+        # committed meanwhile froze the scaling statistics in the transaction of the checkpoint
+        # or rows read above, so this read is at least as new as they are.
+        record = self.store.get_policy(name) or record
         reached = SyncPoint(
             0 if checkpoint is None else checkpoint.revision,
             int(rows.outcome_ids[-1]) if len(rows.outcome_ids) else 0,

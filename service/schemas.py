@@ -61,7 +61,9 @@ class SchemaField(BaseModel):
 
     model_config = _REQUEST
 
-    name: Printable = Field(min_length=1, max_length=128)
+    # No '"' or '\\': the groups query reads the field out of the stored JSON, and SQLite's JSON
+    # path (as SQLAlchemy writes it) cannot escape them.
+    name: Printable = Field(min_length=1, max_length=128, pattern=r'^[^"\\]+$')
     type: Literal["numeric", "categorical"]
     categories: list[Annotated[Printable, Field(min_length=1, max_length=128)]] | None = Field(
         None, min_length=1, max_length=MAX_FEATURES, description="Categorical fields only."

@@ -18,6 +18,7 @@ Key 0 is the migrations' lock: processes starting together upgrade the schema on
 from __future__ import annotations
 
 import fcntl
+import logging
 import os
 from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager, ExitStack, contextmanager
@@ -25,10 +26,12 @@ from pathlib import Path
 from typing import Protocol
 
 from sqlalchemy import Engine, text
+from sqlalchemy.exc import DBAPIError
 
 # The first key of PostgreSQL's two-key advisory locks: leaves other keys to other applications.
 NAMESPACE = 0x504C4F54  # "PLOT"
 MIGRATIONS = 0
+log = logging.getLogger("service.locks")
 
 
 class ProcessLocks(Protocol):
@@ -57,10 +60,15 @@ class AdvisoryLocks:
                     taken.append(key)
                 yield
             finally:
-                for key in reversed(taken):
-                    connection.execute(
-                        text("SELECT pg_advisory_unlock(:ns, :key)"), {"ns": NAMESPACE, "key": key}
-                    )
+                try:
+                    for key in reversed(taken):
+                        connection.execute(
+                            text("SELECT pg_advisory_unlock(:ns, :key)"),
+                            {"ns": NAMESPACE, "key": key},
+                        )
+                except DBAPIError:  # the connection is gone, and with it the locks: the
+                    # request's own outcome (committed or not) is what the client must hear
+                    log.warning("advisory lock connection lost before unlock", exc_info=True)
 
 
 class FileLocks:

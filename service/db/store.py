@@ -24,7 +24,7 @@ from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from service.core.clock import utcnow
-from service.core.errors import Conflict, Problem
+from service.core.errors import Conflict, Problem, Unavailable
 from service.db.locks import process_locks
 from service.db.migrate import at_head
 from service.db.models import CheckpointRow, CounterRow, DecisionRow, OutcomeRow, PolicyRow
@@ -388,6 +388,7 @@ class Store:
         now: datetime | None = None,
         decide_seconds: float | None = None,
         request_id: str | None = None,
+        expected: SyncPoint | None = None,
     ) -> SyncPoint:
         """Store a decided batch in ONE transaction, committed on return; returns the new
         checkpoint's revision and last outcome id.
@@ -397,10 +398,20 @@ class Store:
         last outcome id it includes, the next revision, and ``decide_seconds``, the decide's
         latency so far, for the dashboard), the applicant statistics if they were just frozen,
         and the counters. The caller holds the policy's lock (:meth:`holding`) and its model has
-        learnt every outcome stored so far.
+        learnt every outcome stored so far: ``expected``, what it reached, is checked against
+        what is stored (a fence should the lock have been lost, e.g. its connection dropped),
+        and a mismatch stores nothing (:func:`_moved_on`).
         """
         now = now or utcnow()
         with self._write.begin() as session:
+            if expected is not None:
+                stored = session.scalar(
+                    select(CheckpointRow.revision).where(CheckpointRow.policy_id == policy_id)
+                )
+                if (stored or 0) != expected.revision or _last_outcome_id(
+                    session, policy_id
+                ) != expected.last_outcome_id:
+                    raise _moved_on()
             if deadline is not None and deadline.ids:
                 self._resolve_overdue(session, policy_id, deadline, now)
             session.execute(
@@ -1017,6 +1028,18 @@ class Store:
                 ).where(CheckpointRow.policy_id == policy_id)
             ).first()
         return None if row is None else LastDecide(row[0], int(row[1]), row[2])
+
+
+def _moved_on() -> Unavailable:
+    """Another process changed the policy while this one believed it held its lock: nothing is
+    stored, the caller drops its copy, and the client may retry (with its request_id)."""
+    return Unavailable(
+        Problem(
+            ("path", "name"),
+            "the policy changed in another process meanwhile; nothing was stored, retry",
+            "policy_moved",
+        )
+    )
 
 
 def _name_taken(name: str) -> Conflict:

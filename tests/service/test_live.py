@@ -9,12 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sqlalchemy import text
 
-from service.core.errors import NotFound
+from service.core.errors import NotFound, Unavailable
 from service.db.migrate import upgrade_to_head
 from service.db.session import create_db_engine
 from service.db.store import Store
-from service.domain import OutcomeItem, PolicySpec
+from service.domain import OutcomeItem, PolicySpec, SyncPoint
 from service.engine import DecisionEngine
 from service.live import LivePolicies, LivePolicy, deserialise_state, serialise_state
 from service.policies import make_policy
@@ -189,3 +190,84 @@ def test_the_checkpoint_blob_round_trips():
     copy.load_state_dict(deserialise_state(serialise_state(policy)))
     assert copy.state_dict().keys() == policy.state_dict().keys()
     assert copy.model_version == policy.model_version == 1
+
+
+def _two_processes(path: Path) -> tuple[DecisionEngine, DecisionEngine]:
+    """Two engines on one SQLite file, each with its own connections and cache: the code path
+    of two server processes (the flock files serialise them as they would processes)."""
+    engines = []
+    for _ in range(2):
+        db = create_db_engine(f"sqlite:///{path}")
+        upgrade_to_head(db)
+        engines.append(DecisionEngine(Store(db)))
+    return engines[0], engines[1]
+
+
+NAMED = {"fields": [{"name": "age", "type": "numeric"}, {"name": "income", "type": "numeric"}]}
+
+
+@pytest.mark.parametrize("first_write", ["import", "decide"])
+def test_statistics_frozen_by_another_process_reach_a_loaded_copy(tmp_path, first_write):
+    """B has the policy in memory before A's first import or decide freezes the scaling: B
+    must take A's statistics, not freeze its own (which would rescale the stored rows)."""
+    a, b = _two_processes(tmp_path / "two.db")
+    a.create_policy(PolicySpec("p", "plot", dict(SMALL), schema=NAMED))
+    b.live.get("p")  # loaded, unfrozen
+    first = [{"age": 20.0 + i, "income": 1000.0 * i} for i in range(20)]
+    if first_write == "import":
+        a.import_history("p", first, [i % 2 == 0 for i in range(20)])
+    else:
+        a.decide("p", first)
+    frozen = a.record("p").schema
+    b.decide("p", [{"age": 60.0, "income": 50.0}, {"age": 61.0, "income": 70.0}])
+    assert b.record("p").schema == frozen
+    assert b.live.get("p").encoder.schema == frozen
+
+
+def test_a_feedback_that_cannot_load_a_policy_releases_the_others(store):
+    """Feedback over a and b where b cannot be loaded: 503 for it, and a stays usable."""
+    engine = DecisionEngine(store)
+    ids = {n: [r.decision_id for r in engine.decide(n, [[1.0, 2.0, 3.0]])] for n in ("a", "b")}
+    engine.live.evict(engine.live.get("b"))
+    with store._write.begin() as session:  # b's checkpoint unreadable
+        session.execute(text("UPDATE checkpoints SET state = x'00' WHERE policy_id = 2"))
+    with pytest.raises(Unavailable):
+        engine.feedback([OutcomeItem(ids["a"][0], True), OutcomeItem(ids["b"][0], True)])
+    done = threading.Event()
+    threading.Thread(target=lambda: (engine.decide("a", [[0.0, 0.0, 0.0]]), done.set())).start()
+    assert done.wait(TIMEOUT), "a's lock was left held"
+
+
+def test_feedback_over_more_policies_than_the_cache_holds(tmp_path):
+    """max_live 2 and a feedback over 3 policies: the cache overshoots instead of evicting the
+    policy it just loaded for the request (which looped for ever)."""
+    db = create_db_engine(f"sqlite:///{tmp_path / 'small.db'}")
+    upgrade_to_head(db)
+    engine = DecisionEngine(Store(db), max_live=2)
+    items = []
+    for name in ("a", "b", "c"):
+        engine.create_policy(PolicySpec(name, "plot", dict(SMALL), features=3))
+        items.append(OutcomeItem(engine.decide(name, [[1.0, 1.0, 1.0]])[0].decision_id, True))
+    done = threading.Event()
+    threading.Thread(target=lambda: (engine.feedback(items), done.set()), daemon=True).start()
+    assert done.wait(TIMEOUT)
+    assert engine.stats(1).outcomes == engine.stats(3).outcomes == 1
+
+
+def test_a_decide_on_a_copy_that_missed_a_change_stores_nothing(tmp_path):
+    """The fence under the lock: a copy whose 'reached' is not what is stored (as if its lock
+    had been lost while another process decided) is refused (503 policy_moved), nothing stored,
+    and the next request reloads and goes on."""
+    a, b = _two_processes(tmp_path / "fence.db")
+    a.create_policy(PolicySpec("p", "plot", dict(SMALL), features=3))
+    a.decide("p", [[1.0, 1.0, 1.0]])
+    live = a.live.get("p")
+    b.decide("p", [[2.0, 2.0, 2.0]])
+    stale = live.reached
+    with a.live.hold("p") as held:  # caught up; now pretend it had not been
+        held.reached = SyncPoint(stale.revision - 1, stale.last_outcome_id)
+        with pytest.raises(Unavailable) as refused, a.live.evicting_on_failure(held):
+            a.store.record_decisions(1, [], b"", 0, expected=held.reached)
+    assert refused.value.problems[0].type == "policy_moved"
+    assert a.stats(1).decisions == 2
+    assert a.decide("p", [[3.0, 3.0, 3.0]])[0].model_version == 0  # reloaded, goes on
