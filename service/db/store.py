@@ -812,7 +812,7 @@ class Store:
                 width = (float(high) - float(low)) / 10 or 1.0
                 edges = [float(low) + width * k for k in range(1, 10)]
             bounds = [float("-inf"), *edges, float("inf")]
-            labels = [f"[{a:g}, {b:g})" for a, b in itertools.pairwise(bounds)]
+            labels = [f"[{a:.15g}, {b:.15g})" for a, b in itertools.pairwise(bounds)]
             key: Any = case(*((value < edge, k) for k, edge in enumerate(edges)), else_=len(edges))
         else:
             key = raw.as_string()
