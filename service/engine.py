@@ -278,7 +278,8 @@ class DecisionEngine:
             by_id = {live.record.id: live for live in lives}
             widths = {pid: live.record.n_features for pid, live in by_id.items()}
             try:
-                recorded = self.store.record_outcomes(items, widths, scope)
+                reached = {pid: live.reached.last_outcome_id for pid, live in by_id.items()}
+                recorded = self.store.record_outcomes(items, widths, scope, expected=reached)
             except ServiceError:  # refused whole: nothing was stored
                 raise
             except BaseException:  # the commit may or may not have happened: reload
@@ -332,6 +333,7 @@ class DecisionEngine:
                     ],
                     batch.frozen_schema,
                     self.clock(),
+                    expected_last_outcome_id=live.reached.last_outcome_id,
                 )
                 live.policy.learn(batch.X, y)
                 live.reached = replace(live.reached, last_outcome_id=last_outcome_id)

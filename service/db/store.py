@@ -552,6 +552,7 @@ class Store:
         n_features: dict[int, int],
         only_policy: int | None = None,
         now: datetime | None = None,
+        expected: dict[int, int] | None = None,
     ) -> RecordedOutcomes:
         """Classify every item (:func:`service.outcomes.classify_outcomes`), then store the new
         outcomes, all in ONE transaction.
@@ -599,6 +600,11 @@ class Store:
                 # rolled back: a decision of a policy the engine does not hold takes no outcome
                 raise RuntimeError("an outcome for a policy that is not held")
             batches = {row.policy_id: new_id() for row, _ in new}
+            # the fence (see record_decisions): each policy's last outcome id as its copy has it
+            if expected is not None and any(
+                _last_outcome_id(session, pid) != expected[pid] for pid in sorted(batches)
+            ):
+                raise _moved_on()
             session.execute(
                 insert(OutcomeRow),
                 [
@@ -681,9 +687,11 @@ class Store:
         loans: Sequence[HistoryLoan],
         frozen_schema: dict[str, Any] | None = None,
         now: datetime | None = None,
+        expected_last_outcome_id: int | None = None,
     ) -> int:
         """Store an imported loan book in ONE transaction; returns the policy's highest outcome
-        id after it (the caller holds the policy's lock).
+        id after it (the caller holds the policy's lock; ``expected_last_outcome_id`` fences it
+        as in :meth:`record_decisions`).
 
         Each loan is a decision row in state ``history`` (not the policy's decision: left out of
         its decision counts, never pending, never audited) with an outcome of source
@@ -694,6 +702,9 @@ class Store:
         """
         batch, now = new_id(), now or utcnow()
         with self._write.begin() as session:
+            last = expected_last_outcome_id
+            if last is not None and _last_outcome_id(session, policy_id) != last:
+                raise _moved_on()
             self._insert_labelled(
                 session,
                 policy_id,

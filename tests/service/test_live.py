@@ -14,8 +14,8 @@ from sqlalchemy import text
 from service.core.errors import NotFound, Unavailable
 from service.db.migrate import upgrade_to_head
 from service.db.session import create_db_engine
-from service.db.store import Store
-from service.domain import OutcomeItem, PolicySpec, SyncPoint
+from service.db.store import Store, features_to_bytes
+from service.domain import HistoryLoan, OutcomeItem, PolicySpec, SyncPoint
 from service.engine import DecisionEngine
 from service.live import LivePolicies, LivePolicy, deserialise_state, serialise_state
 from service.policies import make_policy
@@ -271,3 +271,21 @@ def test_a_decide_on_a_copy_that_missed_a_change_stores_nothing(tmp_path):
     assert refused.value.problems[0].type == "policy_moved"
     assert a.stats(1).decisions == 2
     assert a.decide("p", [[3.0, 3.0, 3.0]])[0].model_version == 0  # reloaded, goes on
+
+
+def test_feedback_and_imports_are_fenced_too(store):
+    """A copy whose last outcome id is not the stored one stores no outcomes and no loan book
+    (503 policy_moved); with the right one both go through."""
+    engine = DecisionEngine(store)
+    decided = engine.decide("a", [[1.0, 2.0, 3.0], [3.0, 2.0, 1.0]])
+    first, second = (OutcomeItem(d.decision_id, True) for d in decided)
+    engine.feedback([first])
+    last = engine.live.get("a").reached.last_outcome_id
+    with pytest.raises(Unavailable, match="changed in another process"):
+        store.record_outcomes([second], {1: 3}, expected={1: last - 1})
+    loan = [HistoryLoan(None, features_to_bytes(np.ones(3, np.float32)), True)]
+    with pytest.raises(Unavailable, match="changed in another process"):
+        store.record_history(1, loan, expected_last_outcome_id=last - 1)
+    assert engine.stats(1).outcomes == 1 and engine.stats(1).history == 0
+    store.record_outcomes([second], {1: 3}, expected={1: last})
+    assert engine.stats(1).outcomes == 2
