@@ -33,9 +33,12 @@ Job = tuple[str, str, int, int, str]  # data set, policy spec, seed, T, start
 def run(job: Job) -> dict[str, Any]:
     """One cell: the experiment runner's run (``simulator.runs.run_in_process``) with a baseline
     that accepts no one, since the screen does not read regret. One torch thread, as there."""
+    from service.policies import make_policy
     from simulator.baseline import Baseline
+    from simulator.clients import LocalClient
     from simulator.datasets import load_dataset
-    from simulator.runs import Args, Run, run_in_process
+    from simulator.protocol import run_episode
+    from simulator.runs import Args, Run, episode_of, load, run_record, seed_everything
     from simulator.specs import parse_policy
 
     torch.set_num_threads(1)
@@ -43,7 +46,25 @@ def run(job: Job) -> dict[str, Any]:
     algorithm, params = parse_policy(spec, {})
     no_baseline = Baseline(np.zeros(len(load_dataset(dataset_name).y), bool), 0.0)
     args = Args(datasets=dataset_name, steps=steps, batch=32, start=start)
-    record = run_in_process((args, Run(dataset_name, no_baseline, spec, algorithm, params, seed)))
+    # simulator.runs.run_in_process, step for step, holding on to the policy to trace PLOT's
+    # selected L2 candidate (l2_candidates > 1) after each decide
+    run_ = Run(dataset_name, no_baseline, spec, algorithm, params, seed)
+    seed_everything(run_.seed)
+    dataset = load(args, run_.dataset)
+    policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
+    selected: list[int] = []
+    if getattr(policy, "l2_candidates", 1) > 1:
+        decide = policy.decide
+
+        def traced(X: Any) -> Any:
+            decisions = decide(X)
+            selected.append(policy._selected)  # type: ignore[attr-defined]
+            return decisions
+
+        policy.decide = traced  # type: ignore[method-assign]
+    episode = episode_of(args, run_.seed)
+    client = LocalClient(policy, max_exploratory=args.max_exploratory)
+    record = run_record(run_, "in-process", run_episode(client, dataset, no_baseline, episode))
     keep = (
         "reward",
         "accept_rate",
@@ -54,8 +75,22 @@ def run(job: Job) -> dict[str, Any]:
         "accept_rate_incumbent_rejects",
         "wall_s",
     )
+    trace = {}
+    if selected:  # the candidates' L2, the share of batches each decided, the selection's path
+        ladder = policy.l2_ladder()  # type: ignore[attr-defined]
+        counts = np.bincount(selected, minlength=len(ladder))
+        trace = {
+            "l2_ladder": ladder,
+            "l2_share": (counts / len(selected)).round(4).tolist(),
+            "l2_path": {
+                t: ladder[selected[t - 1]]
+                for t in (10, 100, 250, 500, 1000, 1500, 2000)
+                if t <= len(selected)
+            },
+            "l2_loss": policy._l2_loss.tolist(),  # type: ignore[attr-defined]
+        }
     return {"dataset": dataset_name, "policy": spec, "seed": seed, "steps": steps,
-            "start": start, **{k: record.get(k) for k in keep}}  # fmt: skip
+            "start": start, **{k: record.get(k) for k in keep}, **trace}  # fmt: skip
 
 
 def trap(specs: list[str]) -> str:

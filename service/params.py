@@ -62,7 +62,9 @@ class Interval:
 #   delta ~ 59 that log is negative, and a delta of 1e-300 makes it infinite;
 # - lam in [1e-6, 1e6]: NeuralUCB divides by its float32 design, 1e-300 is 0 there;
 # - alpha, nu <= 1000: the bonus is added to a float32 logit (the paper's grid tops at 10);
-# - horizon, seed: stored as JSON integers and used by numpy, so within a 64-bit integer.
+# - horizon, seed: stored as JSON integers and used by numpy, so within a 64-bit integer;
+# - l2_candidates <= 8: PLOT's ladder tops at weight_decay x 10^(K-2), which must stay <= 10 (the
+#   constructor refuses more), and each candidate is another base fit per decide.
 PARAM_DOMAINS: dict[str, Interval] = {
     "hidden": Interval(1, 4096),
     "batch_size": Interval(1, 4096),
@@ -86,6 +88,7 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "nu": Interval(0, 1000),
     "lam": Interval(1e-6, 1e6),
     "gamma": Interval(0, 1e6, open_low=True),
+    "l2_candidates": Interval(1, 8),
 }
 # Where a name means something else in one family: PLOT's nu is a band of NeuralUCB widths
 # (null: none), which must be positive; NeuralUCB's nu may be 0 (no bonus).
@@ -99,6 +102,7 @@ PARAM_CHOICES: dict[str, tuple[str, ...]] = {
     "weight_schedule": ("constant", "theorem"),
     "schedule": ("linear", "exponential"),
     "coin": ("constant", "decay", "gap"),
+    "l2_score": ("log_loss", "reward"),
 }
 
 # The training cost model, fitted to Trainer.fit on the development machine (2 shared cores, one
@@ -228,14 +232,22 @@ def effective_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
 
 
 def adam_steps(algorithm: str, params: dict[str, Any]) -> int:
-    """Adam steps per decide at most: the base model's, plus PLOT's clone's (None: 8x steps,
-    as :meth:`PLOT._optimistic_clone` reads it)."""
+    """Adam steps per decide at most: the base model's (times PLOT's ``l2_candidates``, each
+    candidate a full base fit), plus PLOT's clone's (None: 8x steps, as
+    :meth:`PLOT._optimistic_clone` reads it).
+
+    Examples
+    --------
+    >>> adam_steps("plot", {}), adam_steps("plot", {"l2_candidates": 3})
+    (200, 400)
+    """
     full = effective_params(algorithm, params)
     steps = int(full["steps"])
     if "clone_steps" not in full:
         return steps
     clone = full["clone_steps"]
-    return steps + (8 * steps if clone is None else int(clone))
+    base = steps * int(full.get("l2_candidates", 1))
+    return base + (8 * steps if clone is None else int(clone))
 
 
 def training_work(algorithm: str, params: dict[str, Any], n_features: int) -> float:
@@ -254,7 +266,9 @@ def training_work(algorithm: str, params: dict[str, Any], n_features: int) -> fl
 
 def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) -> int:
     """How many numbers a checkpoint of the policy holds: the network's weights, plus
-    NeuralUCB's diagonal design (one per weight) or Neural-LinUCB's (hidden + 1)^2 design.
+    NeuralUCB's diagonal design (one per weight) or Neural-LinUCB's (hidden + 1)^2 design, or
+    for PLOT its band's diagonal design (``nu`` set) and, with ``l2_candidates = K > 1``, the
+    K candidates' weights and scores.
 
     Examples
     --------
@@ -262,10 +276,17 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
     201
     >>> checkpoint_numbers("neural_linucb", {"hidden": 40}, 3)
     1882
+    >>> checkpoint_numbers("plot", {"hidden": 40, "l2_candidates": 3}, 3)  # 201 + 3 x 202
+    807
     """
-    hidden = int(effective_params(algorithm, params)["hidden"])
+    full = effective_params(algorithm, params)
+    hidden = int(full["hidden"])
     theta = n_features * hidden + 2 * hidden + 1
     kind = POLICIES[algorithm]
+    if issubclass(kind, PLOT):
+        band = theta if full.get("nu") is not None else 0
+        k = int(full.get("l2_candidates", 1))
+        return theta + band + (k * (theta + 1) if k > 1 else 0)
     if issubclass(kind, NeuralUCB):
         return 2 * theta
     if issubclass(kind, NeuralLinUCB):
@@ -274,8 +295,8 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
 
 
 # The parameters each estimate grows with: a refusal names them, so a client knows what to lower.
-_WORK_PARAMS = ("steps", "clone_steps", "hidden", "batch_size")
-_CHECKPOINT_PARAMS = ("hidden",)
+_WORK_PARAMS = ("steps", "clone_steps", "hidden", "batch_size", "l2_candidates")
+_CHECKPOINT_PARAMS = ("hidden", "l2_candidates")
 
 
 def _check_cost(
@@ -302,7 +323,11 @@ def _check_cost(
             f"a checkpoint of {numbers} numbers (with {n_features} features) exceeds the "
             f"server's max_checkpoint_params {limits.max_checkpoint_params}"
         )
-        problems += [Problem((*PARAMS_LOC, name), msg, "too_costly") for name in _CHECKPOINT_PARAMS]
+        problems += [
+            Problem((*PARAMS_LOC, name), msg, "too_costly")
+            for name in _CHECKPOINT_PARAMS
+            if name in allowed
+        ]
     if problems:
         raise InvalidInput(problems)
 

@@ -184,14 +184,7 @@ class Policy(ABC):
         if self._buffer.n == 0:
             decisions = Decisions.accept_all(len(X))
         else:
-            self._trainer.fit(
-                self._model,
-                self._buffer.X,
-                self._buffer.y,
-                self._buffer.rows(),
-                self.steps,
-                self._rng,
-            )
+            self._fit()
             self._version += 1
             decisions = self._decide(X)
         self._n_batches += 1
@@ -234,6 +227,18 @@ class Policy(ABC):
         return self._buffer.labelled_X.mean(dim=0).numpy()
 
     # -- for subclasses ------------------------------------------------------------------------
+    def _fit(self) -> None:
+        """Fit the base model: ``steps`` Adam steps on the labelled buffer (PLOT with
+        ``l2_candidates`` fits several and picks one)."""
+        self._trainer.fit(
+            self._model,
+            self._buffer.X,
+            self._buffer.y,
+            self._buffer.rows(),
+            self.steps,
+            self._rng,
+        )
+
     @abstractmethod
     def _decide(self, X: torch.Tensor) -> Decisions:
         """Decide a batch, the base model having just been trained on a non-empty buffer."""

@@ -88,6 +88,31 @@ class PLOT(Policy):
         MAP estimate, see :class:`~service.policies.trainer.Trainer`). Strong regularisation
         while labels are scarce, fading as they accumulate; with ``weight_decay=0`` it is the
         whole penalty.
+    l2_candidates
+        ``K``, how many base networks to keep (1, the default: one, with ``weight_decay``). With
+        ``K >= 2`` PLOT chooses the base model's L2 online by prequential model selection
+        (Dawid 1984): ``K`` networks from the same initial weights, with the L2 ladder
+        ``lambda_1 = weight_decay``, ``lambda_2 = 0``, ``lambda_k = weight_decay 10^(k-2)``
+        (``k >= 3``; ``K = 3`` at the default ``weight_decay`` is {1e-4, 0, 1e-3}), are each
+        fitted ``steps`` steps every decide on the same minibatches. Each outcome ``(x, y)``
+        is scored, as it arrives, by every candidate's prediction of it, which is out of
+        sample (the candidates were last fitted before ``y`` was known; with delayed outcomes
+        too)::
+
+            L_k(t) = sum_{(x, y) learnt before batch t} BCE(f_{theta_k}(x), y)
+            theta_t = theta_{k_t},    k_t = argmin_k L_k(t)  (ties: the lowest k)
+
+        and the candidate with the lowest cumulative log-loss is the base model ``theta_t`` of
+        the batch: the coin, the margin, the pseudo set and the clone (cloned from it, trained
+        with its L2 unless ``clone_weight_decay`` is set) all use it. No per-data-set tuning:
+        the data choose the L2. ``K`` times the base training per decide; every candidate's
+        weights and score are in the checkpoint.
+    l2_score
+        What ``L_k`` sums over the outcomes with ``l2_candidates > 1``: ``"log_loss"`` (the
+        default), ``BCE(f_{theta_k}(x), y)`` as above, a proper scoring rule of the probability;
+        ``"reward"``, the negated reward the candidate's own decision would have earned,
+        ``-1[f_{theta_k}(x) >= 0] (2 y - 1)`` (lend: +1 repaid, -1 default; reject: 0), which
+        scores only the side of the boundary, what the lender is paid for.
     hidden, lr, steps, batch_size, seed, weight_decay
         The base network and its training, as in :class:`~service.policies.base.Policy`;
         ``weight_decay`` defaults to 1e-4 here (0 for the other policies).
@@ -137,6 +162,8 @@ class PLOT(Policy):
         gamma: float = 10.0,
         prior: float = 0.0,
         nu: float | None = None,
+        l2_candidates: int = 1,
+        l2_score: str = "log_loss",
         hidden: int = 40,
         lr: float = 0.01,
         steps: int = 100,
@@ -168,6 +195,17 @@ class PLOT(Policy):
             raise ValueError(
                 f"clone_weight_decay must be finite and >= 0, got {clone_weight_decay}"
             )
+        if not (isinstance(l2_candidates, int) and l2_candidates >= 1):
+            raise ValueError(f"l2_candidates must be an integer >= 1, got {l2_candidates!r}")
+        if l2_score not in ("log_loss", "reward"):
+            raise ValueError(f"l2_score must be 'log_loss' or 'reward', got {l2_score!r}")
+        if l2_candidates > 1 and not weight_decay > 0:
+            raise ValueError("l2_candidates > 1 needs weight_decay > 0 (the ladder's unit)")
+        if l2_candidates > 2 and weight_decay * 10 ** (l2_candidates - 2) > 10:
+            raise ValueError(
+                f"l2_candidates={l2_candidates} puts the ladder's top L2 "
+                f"{weight_decay * 10 ** (l2_candidates - 2):g} above 10"
+            )
         super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
         self.epsilon = epsilon
         self.weight = weight
@@ -183,6 +221,8 @@ class PLOT(Policy):
         self.gamma = gamma
         self.prior = prior
         self.nu = nu
+        self.l2_candidates = l2_candidates
+        self.l2_score = l2_score
         # NeuralUCB's diagonal design of the labelled gradient features (ridge 1), if nu is set
         self._z_diag = torch.ones_like(self._model.theta) if nu is not None else None
         self._optimistic_model = self._model
@@ -196,6 +236,67 @@ class PLOT(Policy):
             if clone_weight_decay is None
             else Trainer(lr=lr, batch_size=batch_size, weight_decay=clone_weight_decay, prior=prior)
         )
+        # prequential selection of the base model's L2 (l2_candidates > 1): the candidates, from
+        # the same initial weights, their trainers, and each one's cumulative out-of-sample
+        # log-loss; self._model is the selected one
+        self._candidates = [self._model]
+        self._candidate_trainers = [self._trainer]
+        for l2 in self.l2_ladder()[1:]:
+            self._candidates.append(self._model.clone())
+            self._candidate_trainers.append(
+                Trainer(lr=lr, batch_size=batch_size, weight_decay=l2, prior=prior)
+            )
+        self._l2_loss = torch.zeros(l2_candidates, dtype=torch.float64)
+        self._selected = 0
+
+    def l2_ladder(self) -> list[float]:
+        """The candidates' L2: ``weight_decay``, 0, then ``weight_decay x 10^(k-2)``."""
+        ladder = [self.weight_decay, 0.0]
+        ladder += [self.weight_decay * 10 ** (k - 2) for k in range(3, self.l2_candidates + 1)]
+        return ladder[: self.l2_candidates]
+
+    @property
+    def selected_l2(self) -> float:
+        """The L2 of the base model that decides the next batch (``weight_decay`` if K = 1)."""
+        return self.l2_ladder()[self._selected]
+
+    def _fit(self) -> None:
+        if self.l2_candidates == 1:
+            super()._fit()
+            return
+        # every candidate on the same minibatches (the generator rewound before each), so they
+        # differ only in their L2; the stream then moves on as one fit's would
+        start = self._rng.bit_generator.state
+        for net, trainer in zip(self._candidates, self._candidate_trainers, strict=True):
+            self._rng.bit_generator.state = start
+            trainer.fit(
+                net, self._buffer.X, self._buffer.y, self._buffer.rows(), self.steps, self._rng
+            )
+        # the candidate with the lowest out-of-sample loss (the first of equal ones)
+        self._use(int(torch.argmin(self._l2_loss)))
+
+    def _use(self, k: int) -> None:
+        """Make candidate ``k`` the base model."""
+        self._selected = k
+        self._model = self._candidates[k]
+        if self.clone_weight_decay is None:  # the clone continues the selected fit
+            self._clone_trainer = self._candidate_trainers[self._selected]
+
+    def learn(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
+        if self.l2_candidates > 1 and self._version > 0:
+            # score each candidate on outcomes it has not been trained on (prequential)
+            features = self._as_features(X)
+            labels = torch.as_tensor(y, dtype=torch.float64).reshape(-1)
+            for k, net in enumerate(self._candidates):
+                logits = net.logits(features).double()
+                if self.l2_score == "log_loss":
+                    loss = torch.nn.functional.binary_cross_entropy_with_logits(
+                        logits, labels, reduction="sum"
+                    )
+                else:  # minus the reward of lending iff the candidate's logit is >= 0
+                    loss = -((logits >= 0) * (2 * labels - 1)).sum()
+                self._l2_loss[k] += loss
+        super().learn(X, y)
 
     def _decide(self, X: torch.Tensor) -> Decisions:
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
@@ -228,11 +329,25 @@ class PLOT(Policy):
             self._z_diag += self._model.squared_gradient_sum(X) / self.hidden
 
     def _extra_state(self) -> dict[str, Any]:
-        return {} if self._z_diag is None else {"z_diag": self._z_diag.clone()}
+        state: dict[str, Any] = {}
+        if self._z_diag is not None:
+            state["z_diag"] = self._z_diag.clone()
+        if self.l2_candidates > 1:
+            state["l2_thetas"] = torch.stack([net.theta.clone() for net in self._candidates])
+            state["l2_loss"] = self._l2_loss.clone()
+            state["l2_selected"] = self._selected
+        return state
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
         if self._z_diag is not None:
             self._z_diag.copy_(state["z_diag"])
+        if self.l2_candidates > 1:
+            for net, theta in zip(self._candidates, state["l2_thetas"], strict=True):
+                net.theta.copy_(theta)
+            self._l2_loss.copy_(state["l2_loss"])
+            # the one selected at the last decide (outcomes since may have changed the scores)
+            self._use(int(state["l2_selected"]))
+            self._optimistic_model = self._model
 
     def _coin_probability(self, base_logits: torch.Tensor) -> float | np.ndarray:
         """``epsilon_j``, the probability of each applicant's coin (see ``coin``)."""

@@ -4,6 +4,7 @@ with which weights, and how the UCB policies' design matrices and bonuses are bu
 from __future__ import annotations
 
 import copy
+import io
 
 import numpy as np
 import pytest
@@ -240,3 +241,115 @@ def test_uncertainty_band_keeps_only_rejects_within_nu_widths():
     assert torch.allclose(policy.state_dict()["z_diag"], before + gained)
     assert not torch.equal(gained, torch.zeros_like(gained))
     assert "z_diag" not in PLOT(2).state_dict()  # no band, no design: checkpoints unchanged
+
+
+def test_l2_candidates_share_minibatches_and_differ_only_in_their_l2():
+    """``l2_candidates``: the ladder is weight_decay, 0, 10 weight_decay; every candidate starts
+    from the same weights and trains on the same minibatches, so the first (the configured L2)
+    is exactly the single base model of ``l2_candidates=1``, and the generator moves on as one
+    fit's would (the coins after it are the same)."""
+    single, _ = _labelled_plot(epsilon=0.5)
+    several, _ = _labelled_plot(epsilon=0.5, l2_candidates=3)
+    assert several.l2_ladder() == [1e-4, 0.0, 1e-3]
+    X = single._buffer.labelled_X
+    a, b = single.decide(X), several.decide(X)
+    assert several._selected == 0  # no outcome scored yet: the configured L2
+    assert torch.equal(several._candidates[0].theta, single._model.theta)
+    np.testing.assert_array_equal(a.pseudo_labelled, b.pseudo_labelled)
+    np.testing.assert_array_equal(a.p_decide, b.p_decide)
+    reference = copy.deepcopy(several._candidates[0])
+    for k in (1, 2):
+        assert not torch.equal(several._candidates[k].theta, reference.theta)
+    assert single._rng.bit_generator.state == several._rng.bit_generator.state
+
+
+def test_l2_candidates_are_scored_out_of_sample_and_the_best_decides():
+    """Each outcome adds ``BCE(f_k(x), y)`` at the candidate's weights before it trains on it;
+    the candidate with the lowest sum is the base model the batch is decided with. Ignoring the
+    parameter (always the first candidate) decides differently."""
+    policy, _ = _labelled_plot(epsilon=0.0, l2_candidates=3)
+    X = policy._buffer.labelled_X
+    policy.decide(X)
+    late_X = torch.tensor([[0.5, -0.2], [5.5, 6.1], [0.0, 0.3]])
+    late_y = torch.tensor([1.0, 0.0, 1.0])
+    before = [net.logits(late_X).double() for net in policy._candidates]
+    policy.learn(late_X, late_y)
+    expected = torch.stack(
+        [
+            torch.nn.functional.binary_cross_entropy_with_logits(
+                f, late_y.double(), reduction="sum"
+            )
+            for f in before
+        ]
+    )
+    assert torch.allclose(policy._l2_loss, expected)
+    # make the third candidate (L2 1e-3) the best by far: it is then the base model
+    policy._l2_loss = torch.tensor([5.0, 9.0, 1.0], dtype=torch.float64)
+    first = copy.deepcopy(policy)
+    first._l2_loss = torch.tensor([1.0, 9.0, 5.0], dtype=torch.float64)
+    decisions, ignored = policy.decide(X), first.decide(X)
+    assert policy._selected == 2 and policy.selected_l2 == 1e-3 and first._selected == 0
+    assert policy._model is policy._candidates[2]
+    assert np.array_equal(
+        decisions.p_base, torch.sigmoid(policy._candidates[2].logits(X)).double().numpy()
+    )
+    assert policy._clone_trainer.weight_decay == 1e-3  # the clone continues the selected fit
+    assert not np.array_equal(decisions.p_base, ignored.p_base)
+
+
+def test_l2_reward_score_is_minus_the_reward_of_each_candidates_decision():
+    policy, _ = _labelled_plot(epsilon=0.0, l2_candidates=2, l2_score="reward")
+    policy.decide(policy._buffer.labelled_X)
+    late_X = torch.tensor([[0.5, -0.2], [5.5, 6.1], [0.0, 0.3]])
+    late_y = torch.tensor([1.0, 0.0, 1.0])
+    lend = [net.logits(late_X) >= 0 for net in policy._candidates]
+    policy.learn(late_X, late_y)
+    expected = [-float((accept * (2 * late_y - 1)).sum()) for accept in lend]
+    assert policy._l2_loss.tolist() == expected
+
+
+def test_l2_candidates_and_their_scores_survive_a_checkpoint():
+    """A restart from a checkpoint (torch.save, weights only, as the server stores it) with the
+    buffer put back decides exactly as the policy that never stopped, candidates and scores
+    included, even when outcomes since the checkpoint's decide would change the selection."""
+    rng = np.random.default_rng(11)
+    X = rng.normal(0.0, 1.0, (600, 3)).astype(np.float32)
+    y = (X[:, 0] + 0.5 * rng.normal(size=600) > 0).astype(np.int64)
+    original = PLOT(3, seed=9, **SMALL, clone_steps=10, epsilon=0.5, l2_candidates=3)
+    for _ in range(6):
+        rows = rng.integers(0, 600, 32)
+        decisions = original.decide(X[rows])
+        accepted = rows[decisions.accept]
+        original.learn(X[accepted], y[accepted])
+    original.decide(X[:32])
+    blob = io.BytesIO()
+    torch.save(original.state_dict(), blob)
+    state = torch.load(io.BytesIO(blob.getvalue()), weights_only=True)
+    assert state["l2_thetas"].shape == (3, len(original._model.theta))
+    restored = PLOT(3, seed=0, **SMALL, clone_steps=10, epsilon=0.5, l2_candidates=3)
+    restored.load_state_dict(state)
+    restored.restore_labelled(original._buffer.labelled_X, original._buffer.labelled_y)
+    assert restored._selected == original._selected
+    assert torch.equal(restored._l2_loss, original._l2_loss)
+    for policy in (original, restored):
+        policy.learn(X[500:520], y[500:520])  # outcomes that arrived after the checkpoint
+    a, b = original.decide(X[300:364]), restored.decide(X[300:364])
+    np.testing.assert_array_equal(a.p_decide, b.p_decide)
+    np.testing.assert_array_equal(a.accept, b.accept)
+    assert restored._selected == original._selected
+    for net, twin in zip(original._candidates, restored._candidates, strict=True):
+        assert torch.equal(net.theta, twin.theta)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"l2_candidates": 0},
+        {"l2_candidates": 2, "weight_decay": 0.0},
+        {"l2_candidates": 8},  # the ladder would top at 1e-4 x 10^6 = 100
+        {"l2_candidates": 2, "l2_score": "accuracy"},
+    ],
+)
+def test_l2_candidates_refuses_what_it_cannot_mean(params):
+    with pytest.raises(ValueError):
+        PLOT(2, **params)
