@@ -16,10 +16,22 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Any, ParamSpec, TypeVar
+from typing import Any, ParamSpec, TypeVar, cast
 
 import numpy as np
-from sqlalchemy import Engine, case, func, insert, select, text, update
+from sqlalchemy import (
+    Engine,
+    Select,
+    Table,
+    Update,
+    bindparam,
+    case,
+    func,
+    insert,
+    select,
+    text,
+    update,
+)
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
@@ -103,6 +115,12 @@ def features_from_bytes(blobs: Sequence[bytes], n_features: int) -> np.ndarray:
     return np.frombuffer(b"".join(blobs), dtype="<f4").reshape(len(blobs), n_features).copy()
 
 
+# The tables, for the Core statements of a decide's write (the ORM's bulk path and its loading
+# of the old checkpoint row cost more than the statements themselves)
+_DECISIONS = cast(Table, DecisionRow.__table__)
+_CHECKPOINTS = cast(Table, CheckpointRow.__table__)
+_COUNTERS = cast(Table, CounterRow.__table__)
+
 # PostgreSQL's SQLSTATEs of a transaction it aborted to break a deadlock or a serialisation
 # conflict: the transaction did nothing, and running it again is the documented remedy.
 _TRANSIENT = {"40P01", "40001"}
@@ -130,11 +148,21 @@ def _retried(write: Callable[P, R]) -> Callable[P, R]:
 
 def _bump(session: Session, policy_id: int, **deltas: int) -> None:
     """Add ``deltas`` to the policy's counters (in the caller's transaction)."""
-    columns = CounterRow.__table__.c
-    session.execute(
-        update(CounterRow)
-        .where(CounterRow.policy_id == policy_id)
-        .values({name: columns[name] + delta for name, delta in deltas.items() if delta})
+    changed = {name: delta for name, delta in deltas.items() if delta}
+    if changed:
+        session.execute(
+            _bump_statement(tuple(sorted(changed))),
+            {"counters_of": policy_id, **{f"add_{k}": v for k, v in changed.items()}},
+        )
+
+
+@functools.cache
+def _bump_statement(names: tuple[str, ...]) -> Update:
+    """``UPDATE counters SET name = name + :add_name, ...``, built once per set of counters."""
+    return (
+        update(_COUNTERS)
+        .where(_COUNTERS.c.policy_id == bindparam("counters_of"))
+        .values({name: _COUNTERS.c[name] + bindparam(f"add_{name}") for name in names})
     )
 
 
@@ -147,6 +175,29 @@ def _last_outcome_id(session: Session, policy_id: int) -> int:
         )
         or 0
     )
+
+
+def _sync_point_statement() -> Select[str, int | None, int]:
+    last = (
+        select(func.coalesce(func.max(OutcomeRow.id), 0))
+        .where(OutcomeRow.policy_id == bindparam("policy_id"))
+        .scalar_subquery()
+    )
+    return (
+        select(PolicyRow.mode, CheckpointRow.revision, last)
+        .outerjoin(CheckpointRow, CheckpointRow.policy_id == PolicyRow.id)
+        .where(PolicyRow.id == bindparam("policy_id"))
+    )
+
+
+# Built once: it runs twice per decide, and building a statement costs more than running it.
+_SYNC_POINT = _sync_point_statement()
+
+
+def _sync_point(session: Session, policy_id: int) -> SyncPoint:
+    """:meth:`Store.sync_point` in the caller's transaction, in one round trip."""
+    mode, revision, last_outcome_id = session.execute(_SYNC_POINT, {"policy_id": policy_id}).one()
+    return SyncPoint(revision or 0, int(last_outcome_id or 0), PolicyMode(mode))
 
 
 def _policy_record(row: PolicyRow) -> PolicyRecord:
@@ -190,18 +241,8 @@ class Store:
 
     def sync_point(self, policy_id: int) -> SyncPoint:
         """The revision of the policy's checkpoint (0: none), its highest outcome id, its mode."""
-        last = (
-            select(func.coalesce(func.max(OutcomeRow.id), 0))
-            .where(OutcomeRow.policy_id == policy_id)
-            .scalar_subquery()
-        )
         with self._read() as session:  # one round trip: it runs before every request
-            mode, revision, last_outcome_id = session.execute(
-                select(PolicyRow.mode, CheckpointRow.revision, last)
-                .outerjoin(CheckpointRow, CheckpointRow.policy_id == PolicyRow.id)
-                .where(PolicyRow.id == policy_id)
-            ).one()
-        return SyncPoint(revision or 0, int(last_outcome_id or 0), PolicyMode(mode))
+            return _sync_point(session, policy_id)
 
     def set_mode(self, policy_id: int, mode: PolicyMode) -> None:
         with self._write.begin() as session:
@@ -404,18 +445,15 @@ class Store:
         """
         now = now or utcnow()
         with self._write.begin() as session:
-            if expected is not None:
-                stored = session.scalar(
-                    select(CheckpointRow.revision).where(CheckpointRow.policy_id == policy_id)
-                )
-                if (stored or 0) != expected.revision or _last_outcome_id(
-                    session, policy_id
-                ) != expected.last_outcome_id:
-                    raise _moved_on()
+            stored = _sync_point(session, policy_id)
+            if expected is not None and stored != expected:
+                raise _moved_on()
             if deadline is not None and deadline.ids:
                 self._resolve_overdue(session, policy_id, deadline, now)
+            # Core inserts and updates: the ORM's bulk path and loading the old checkpoint (its
+            # state blob included) were most of a decide's write (bench/bench_service.py)
             session.execute(
-                insert(DecisionRow),
+                insert(_DECISIONS),
                 [
                     {
                         "public_id": d.result.decision_id,
@@ -443,18 +481,29 @@ class Store:
             )
             # Every outcome of this policy committed so far has been learnt: the engine holds the
             # policy's lock (in-process and across processes) and caught up before training.
-            last_outcome_id = _last_outcome_id(session, policy_id)
-            checkpoint = session.get(CheckpointRow, policy_id)
-            if checkpoint is None:
-                checkpoint = CheckpointRow(policy_id=policy_id, revision=0)
-                session.add(checkpoint)
-            checkpoint.state = checkpoint_state
-            checkpoint.model_version = model_version
-            checkpoint.last_outcome_id = last_outcome_id
-            checkpoint.created_at = now
-            checkpoint.decide_seconds = decide_seconds
-            checkpoint.revision += 1
-            revision = checkpoint.revision
+            # Resolving overdue loans as defaults just added outcomes; otherwise it is the same.
+            last_outcome_id = (
+                _last_outcome_id(session, policy_id)
+                if deadline is not None and deadline.ids
+                else stored.last_outcome_id
+            )
+            revision = stored.revision + 1
+            checkpoint = {
+                "state": checkpoint_state,
+                "model_version": model_version,
+                "last_outcome_id": last_outcome_id,
+                "created_at": now,
+                "decide_seconds": decide_seconds,
+                "revision": revision,
+            }
+            if stored.revision == 0:
+                session.execute(insert(_CHECKPOINTS).values(policy_id=policy_id, **checkpoint))
+            else:
+                session.execute(
+                    update(_CHECKPOINTS)
+                    .where(CheckpointRow.policy_id == policy_id)
+                    .values(**checkpoint)
+                )
             if frozen_schema is not None:
                 session.execute(
                     update(PolicyRow)
