@@ -55,7 +55,9 @@ def create_db_engine(url: str, sqlite_synchronous: str = "FULL", threads: int = 
     @event.listens_for(engine, "begin")
     def _on_begin(connection: Any) -> None:
         mode = connection.get_execution_options().get(BEGIN_MODE, "IMMEDIATE")
-        connection.exec_driver_sql(f"BEGIN {mode}")
+        # Straight to the driver: this runs for every transaction, and SQLAlchemy's execution
+        # path (events, an execution context) costs several times the statement itself.
+        connection.connection.driver_connection.execute(f"BEGIN {mode}")
 
     return engine
 
