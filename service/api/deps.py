@@ -1,4 +1,9 @@
-"""FastAPI dependencies: the app's settings, engine and store, and the API-key check."""
+"""FastAPI dependencies: the app's settings, engine and store, and the API-key check.
+
+All are ``async def`` although none awaits: FastAPI runs a plain ``def`` dependency in its thread
+pool, and a decide resolved four of them, four thread hand-offs per request for a few attribute
+reads.
+"""
 
 from __future__ import annotations
 
@@ -16,19 +21,19 @@ from service.engine import DecisionEngine
 from service.metrics import ServiceMetrics
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_engine(request: Request) -> DecisionEngine:
+async def get_engine(request: Request) -> DecisionEngine:
     return request.app.state.engine
 
 
-def get_store(request: Request) -> Store:
+async def get_store(request: Request) -> Store:
     return request.app.state.store
 
 
-def get_metrics(request: Request) -> ServiceMetrics:
+async def get_metrics(request: Request) -> ServiceMetrics:
     return request.app.state.metrics
 
 
@@ -61,7 +66,7 @@ def check_api_key(api_key: str | None, authorization: str | None) -> None:
         raise Unauthorized(Problem(("header", "authorization"), "wrong API key", "invalid_api_key"))
 
 
-def require_api_key(
+async def require_api_key(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
