@@ -74,7 +74,13 @@ def decide_batch(
         reference = reference_applicant(policy.labelled_mean(), groups, record.schema is not None)
         for i, why in zip(
             model_rejects,
-            explain(policy.base_logits, X[model_rejects], groups, reference),
+            explain(
+                policy.base_logits,
+                X[model_rejects],
+                groups,
+                reference,
+                occluded=policy.occluded_base_logits,
+            ),
             strict=True,
         ):
             reasons[i] = why

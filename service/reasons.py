@@ -13,8 +13,10 @@ by input; inputs with no negative effect are not reasons.
 The reference applicant ``r``: for a schema policy each numeric field at its frozen mean (0 after
 standardisation) and each categorical field at its mode among the policy's labelled applicants
 (the first listed category if it has none yet); for a vector policy the mean of its labelled
-applicants (0 before any). Deterministic, and one batched forward pass of the base network over
-``rejected x inputs`` rows (``bench/bench_reasons.py`` gives its cost).
+applicants (0 before any). Deterministic. The moved rows' logits come from the policy's
+``occluded_base_logits`` (for the network, a shift of its first layer: linear in the inputs) or,
+for a plain logit function, one batched forward pass over ``rejected x inputs`` rows
+(``bench/bench_reasons.py`` gives the cost of both).
 
 Examples
 --------
@@ -53,26 +55,49 @@ def reference_applicant(
     return reference
 
 
+Occlusion = Callable[[np.ndarray, np.ndarray, Sequence[Sequence[int]]], np.ndarray]
+"""``(X, reference, groups) -> (n, len(groups))``: each row's logit with group g's columns moved
+to the reference."""
+
+
+def occlude_by_forward(logits: Callable[[np.ndarray], np.ndarray]) -> Occlusion:
+    """An :data:`Occlusion` from any logit function: one forward pass of every moved row."""
+
+    def occluded(X: np.ndarray, reference: np.ndarray, groups: Sequence[Sequence[int]]):
+        n, k = len(X), len(groups)
+        moved = np.repeat(X[:, None, :], k, axis=1)  # (n, k, d): row i with input g at r_g
+        for g, columns in enumerate(groups):
+            moved[:, g, columns] = reference[columns]
+        return logits(moved.reshape(n * k, -1)).reshape(n, k)
+
+    return occluded
+
+
 def explain(
     logits: Callable[[np.ndarray], np.ndarray],
     X: np.ndarray,
     groups: Sequence[FeatureGroup],
     reference: np.ndarray,
     top: int = TOP,
+    occluded: Occlusion | None = None,
 ) -> list[list[dict[str, Any]]]:
-    """Per row of ``X``: its reasons, ``[{"field", "effect"}]``, most negative effect first."""
+    """Per row of ``X``: its reasons, ``[{"field", "effect"}]``, most negative effect first.
+
+    ``occluded`` gives the moved rows' logits (:data:`Occlusion`); by default a forward pass of
+    ``logits`` over every moved row."""
     if len(X) == 0:
         return []
-    n, k = len(X), len(groups)
-    moved = np.repeat(X[:, None, :], k, axis=1)  # (n, k, d): row i with input g at r_g
-    for g, group in enumerate(groups):
-        moved[:, g, group.columns] = reference[group.columns]
-    base = logits(X)
-    effects = base[:, None] - logits(moved.reshape(n * k, -1)).reshape(n, k)
-    reasons = []
-    for row in effects:
-        order = np.argsort(row, kind="stable")[:top]
-        reasons.append(
-            [{"field": groups[g].name, "effect": float(row[g])} for g in order if row[g] < 0]
-        )
-    return reasons
+    occluded = occluded or occlude_by_forward(logits)
+    moved = occluded(X, reference, [group.columns for group in groups])
+    effects = logits(X)[:, None] - moved
+    order = np.argsort(effects, axis=1, kind="stable")[:, :top]  # most negative first
+    values = np.take_along_axis(effects, order, axis=1)
+    names = [group.name for group in groups]
+    return [
+        [
+            {"field": names[g], "effect": v}
+            for g, v in zip(row_order, row_values, strict=True)
+            if v < 0
+        ]
+        for row_order, row_values in zip(order.tolist(), values.tolist(), strict=True)
+    ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import inspect
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -219,6 +220,19 @@ class Policy(ABC):
     def base_logits(self, X: np.ndarray | torch.Tensor) -> np.ndarray:
         """The base model's logit ``f(x)`` for each row (reasons compare these)."""
         return self._model.logits(self._as_features(X)).numpy().astype(np.float64)
+
+    def occluded_base_logits(
+        self, X: np.ndarray | torch.Tensor, reference: np.ndarray, groups: Sequence[Sequence[int]]
+    ) -> np.ndarray:
+        """``(n, len(groups))``: the base logit of each row with the columns of each group moved
+        to ``reference`` (a rejection's reasons compare these with :meth:`base_logits`)."""
+        return (
+            self._model.occluded_logits(
+                self._as_features(X), torch.as_tensor(reference, dtype=torch.float32), groups
+            )
+            .numpy()
+            .astype(np.float64)
+        )
 
     def labelled_mean(self) -> np.ndarray:
         """The mean of the labelled rows learnt so far (zeros before any)."""

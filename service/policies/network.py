@@ -7,6 +7,8 @@ kernel, and lets a clone or a checkpoint be a single copy.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch
 
@@ -81,6 +83,29 @@ class MLP:
     def logits(self, X: torch.Tensor) -> torch.Tensor:
         """``f(x)`` for each row of ``X``, shape ``(n,)``."""
         return torch.addmv(self.b2, self.hidden_features(X), self.w2)
+
+    @torch.no_grad()
+    def occluded_logits(
+        self, X: torch.Tensor, reference: torch.Tensor, groups: Sequence[Sequence[int]]
+    ) -> torch.Tensor:
+        """``f(x with x_c := r_c for each c in groups[g])`` per row and group: ``(n, k)``.
+
+        Moving a group of inputs to the reference shifts only the first layer's
+        pre-activations, by ``sum_{c in g} (r_c - x_c) W1[c]``. So the ``n x k`` moved rows need
+        no forward pass of their own: their cost is ``n d hidden``, linear in the inputs (a
+        forward pass of every moved row costs ``n k d hidden``: 784 pixels made it twice a
+        PLOT step). Equal to ``logits`` of the moved rows up to float rounding.
+        """
+        n, k = len(X), len(groups)
+        columns = torch.tensor([c for group in groups for c in group], dtype=torch.long)
+        group_of = torch.tensor(
+            [g for g, group in enumerate(groups) for _ in group], dtype=torch.long
+        )
+        pre = torch.addmm(self.b1, X, self.W1)  # (n, h)
+        shift = (reference[columns] - X[:, columns])[:, :, None] * self.W1[columns]  # (n, c, h)
+        moved = torch.zeros(n, k, self.hidden).index_add_(1, group_of, shift)
+        hidden = moved.add_(pre[:, None, :]).clamp_min_(0)
+        return torch.matmul(hidden, self.w2).add_(self.b2)
 
     @torch.no_grad()
     def logit_gradients_squared(self, X: torch.Tensor, inverse_z: torch.Tensor) -> torch.Tensor:
