@@ -173,7 +173,7 @@ class DecisionEngine:
             if request_id is not None:
                 stored = self.store.decisions_of_request(record.id, request_id)
                 if stored:
-                    return _replayed(stored, batch.X, request_id)
+                    return _replayed(stored, batch.X, incumbent, request_id)
             with self.live.evicting_on_failure(live):
                 now = self.clock()
                 deadline = self._resolve_overdue(live, now)
@@ -394,18 +394,28 @@ def _check_incumbent(record: PolicyRecord, incumbent: Sequence[bool] | None, n: 
 
 
 def _replayed(
-    stored: list[tuple[DecisionResult, bytes]], X: np.ndarray, request_id: str
+    stored: list[tuple[DecisionResult, bytes]],
+    X: np.ndarray,
+    incumbent: Sequence[bool] | None,
+    request_id: str,
 ) -> list[DecisionResult]:
-    """A retried decide's stored decisions, if it sent the same applicants (409 otherwise)."""
+    """A retried decide's stored decisions, if it sent the same applicants and, in shadow mode,
+    the same incumbent decisions (a shadow decision's ``accept`` is the incumbent's); 409
+    otherwise, naming what differs."""
     if [features for _, features in stored] != [features_to_bytes(row) for row in X]:
-        raise Conflict(
-            Problem(
-                ("body", "request_id"),
-                f"request_id {request_id!r} was used with other applicants",
-                "request_id_reused",
-            )
+        raise _reused(
+            ("body", "request_id"), f"request_id {request_id!r} was used with other applicants"
+        )
+    if incumbent is not None and [result.accept for result, _ in stored] != list(incumbent):
+        raise _reused(
+            ("body", "incumbent"),
+            f"request_id {request_id!r} was used with other incumbent decisions",
         )
     return [result for result, _ in stored]
+
+
+def _reused(loc: tuple[str, ...], message: str) -> Conflict:
+    return Conflict(Problem(loc, message, "request_id_reused"))
 
 
 def _check_size(field: str, size: int, limit: int) -> None:

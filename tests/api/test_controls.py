@@ -247,6 +247,14 @@ def test_shadow_mode_lends_as_the_incumbent_then_goes_live(client):
     ):
         bad = client.post("/v1/policies/p/decide", json=body)
         assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["body", "incumbent"]
+    # a retry with its request_id must carry the same incumbent decisions
+    once = {"applicants": [applicant(rng), applicant(rng)], "request_id": "shadow-1"}
+    first = client.post("/v1/policies/p/decide", json={**once, "incumbent": [True, False]})
+    assert first.status_code == 200
+    retried = client.post("/v1/policies/p/decide", json={**once, "incumbent": [True, False]})
+    assert retried.json() == first.json()
+    other = client.post("/v1/policies/p/decide", json={**once, "incumbent": [False, False]})
+    assert other.status_code == 409 and other.json()["detail"][0]["loc"] == ["body", "incumbent"]
     switched = client.patch("/v1/policies/p", json={"mode": "live"})
     assert switched.status_code == 200 and switched.json()["mode"] == "live"
     decided = client.post("/v1/policies/p/decide", json={"applicants": [applicant(rng)]})
