@@ -8,8 +8,10 @@ Decide: for each labelled-buffer size n and each SQLite ``PRAGMA synchronous`` m
 database gets a PLOT policy (d = 108, Adult's width) and n labelled rows, loaded through the store
 before the server starts (the server rebuilds its buffer from them, as after a restart). Then
 ``--repeats`` POST /v1/policies/{name}/decide calls with 32 applicants each (after 3 warm-ups)
-are timed on the client, beside ``PLOT.decide`` on the same rows and batches in this process.
-overhead = (HTTP p50 - step p50) / step p50; the target is <= 15%.
+are timed on the client, each followed by ``PLOT.decide`` on the same batch in this process (same
+rows and batches, so the same decisions), so both sides see the same load on the machine.
+overhead = (HTTP p50 - step p50) / step p50; the target is <= 15%. Beside it, the median over
+batches of HTTP minus step for the same batch: the service's own cost per decide, in ms.
 
 PLOT runs with epsilon = 1.0 on both sides, not the default 0.1: the clone is trained only when
 some coin-selected applicant is a base reject, so with epsilon = 0.1 some batches train it and
@@ -99,6 +101,11 @@ class LatencyRow:
     @property
     def overhead(self) -> float:
         return (self.http.p50 - self.step.p50) / self.step.p50
+
+    @property
+    def paired_extra_ms(self) -> float:
+        """Median over batches of (HTTP - step) for the same batch, back to back."""
+        return float(np.median(np.subtract(self.http.ms, self.step.ms)))
 
 
 @dataclass(frozen=True)
@@ -191,39 +198,49 @@ def decide_body(batch: np.ndarray) -> bytes:
 
 
 # -- decide latency ----------------------------------------------------------------------------
-def time_http(url: str, name: str, batches: list[np.ndarray]) -> Timings:
-    """POST each batch to decide on one keep-alive client; the first WARMUP are not timed."""
+def time_decides(
+    url: str, name: str, X: np.ndarray, y: np.ndarray, batches: list[np.ndarray]
+) -> tuple[Timings, Timings]:
+    """Each batch POSTed to decide on one keep-alive client, then given to ``PLOT.decide`` in this
+    process (same parameters, rows and batches as the server's policy), in turn: the two sides
+    see the same load on the machine, batch by batch. The first WARMUP are not timed."""
     path = f"/v1/policies/{name}/decide"
     bodies = [decide_body(batch) for batch in batches]
-    ms, trained, accepts = [], 0, []
+    policy = PLOT(N_FEATURES, **PLOT_PARAMS)
+    policy.learn(X, y)
+    http, step = _Timer(), _Timer()
     with httpx.Client(base_url=url, timeout=HTTP_TIMEOUT_S) as client:
         checked(client.get("/readyz"))  # loads the policy and its buffer before the clock
-        for i, body in enumerate(bodies):
+        for i, (body, batch) in enumerate(zip(bodies, batches, strict=True)):
             started = time.perf_counter()
             response = post(client, path, body)
             elapsed = (time.perf_counter() - started) * 1000
             decisions = checked(response)["decisions"]
-            accepts.append([d["accept"] for d in decisions])
-            if i >= WARMUP:
-                ms.append(elapsed)
-                trained += any(d["pseudo_labelled"] for d in decisions)
-    return Timings(ms, trained, accepts)
+            http.add(i, elapsed, [d["accept"] for d in decisions],
+                     any(d["pseudo_labelled"] for d in decisions))  # fmt: skip
+            started = time.perf_counter()
+            decided = policy.decide(batch)
+            elapsed = (time.perf_counter() - started) * 1000
+            step.add(i, elapsed, decided.accept.tolist(), bool(decided.pseudo_labelled.any()))
+    return http.timings(), step.timings()
 
 
-def time_step(X: np.ndarray, y: np.ndarray, batches: list[np.ndarray]) -> Timings:
-    """``PLOT.decide`` alone, same parameters, rows and batches as the server's policy."""
-    policy = PLOT(N_FEATURES, **PLOT_PARAMS)
-    policy.learn(X, y)
-    ms, trained, accepts = [], 0, []
-    for i, batch in enumerate(batches):
-        started = time.perf_counter()
-        decisions = policy.decide(batch)
-        elapsed = (time.perf_counter() - started) * 1000
-        accepts.append(decisions.accept.tolist())
+class _Timer:
+    """Collects one side's calls: times after the warm-ups, every call's accepts."""
+
+    def __init__(self) -> None:
+        self.ms: list[float] = []
+        self.trained = 0
+        self.accepts: list[list[bool]] = []
+
+    def add(self, i: int, ms: float, accepts: list[bool], trained: bool) -> None:
+        self.accepts.append(accepts)
         if i >= WARMUP:
-            ms.append(elapsed)
-            trained += bool(decisions.pseudo_labelled.any())
-    return Timings(ms, trained, accepts)
+            self.ms.append(ms)
+            self.trained += trained
+
+    def timings(self) -> Timings:
+        return Timings(self.ms, self.trained, self.accepts)
 
 
 def measure_latency(
@@ -234,11 +251,9 @@ def measure_latency(
         db_path = Path(tmp) / "plot.db"
         progress(f"[{synchronous}, n={n:,}] bulk-loading {n:,} labelled rows")
         name = prepare_database(db_path, synchronous, X, y)
-        progress(f"[{synchronous}, n={n:,}] {WARMUP} + {repeats} decides over HTTP")
+        progress(f"[{synchronous}, n={n:,}] {WARMUP} + {repeats} decides, HTTP and step in turn")
         with running_server(db_path, synchronous) as url:
-            http = time_http(url, name, batches)
-    progress(f"[{synchronous}, n={n:,}] {WARMUP} + {repeats} policy steps in process")
-    step = time_step(X, y, batches)
+            http, step = time_decides(url, name, X, y, batches)
     return LatencyRow(synchronous, n, http, step)
 
 
@@ -332,7 +347,8 @@ def print_header(args: argparse.Namespace, data: Data) -> None:
         f"batch to batch). Batches of {BATCH}, {WARMUP} warm-ups, then {args.repeats} timed. "
         f"HTTP: POST /v1/policies/{{name}}/decide from one keep-alive httpx client, bodies "
         f"encoded before the clock starts, timed on the client; step: `PLOT.decide` in this "
-        f"process on the same labelled rows and batches"
+        f"process on the same labelled rows and batches, each batch's step right after its "
+        f"HTTP decide (both sides under the same load)"
     )
     print("- overhead = (HTTP p50 - step p50) / step p50; target <= 15%\n")
 
@@ -340,16 +356,17 @@ def print_header(args: argparse.Namespace, data: Data) -> None:
 def print_latency(rows: list[LatencyRow]) -> None:
     print(
         "| synchronous | labelled rows | HTTP p50 | HTTP p99 | step p50 | step p99 | overhead "
-        "| clone trained (HTTP / step) | same decisions |"
+        "| HTTP - step, paired p50 | clone trained (HTTP / step) | same decisions |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         same = "yes" if row.http.accepts == row.step.accepts else "no"
         timed = len(row.http.ms)
         print(
             f"| {row.synchronous} | {row.n_labelled:,} | {row.http.p50:.1f} ms "
             f"| {row.http.p99:.1f} ms | {row.step.p50:.1f} ms | {row.step.p99:.1f} ms "
-            f"| {100 * row.overhead:+.1f}% | {row.http.clone_trained}/{timed} / "
+            f"| {100 * row.overhead:+.1f}% | {row.paired_extra_ms:.1f} ms "
+            f"| {row.http.clone_trained}/{timed} / "
             f"{row.step.clone_trained}/{timed} | {same} |"
         )
     print()
