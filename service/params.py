@@ -63,8 +63,9 @@ class Interval:
 # - lam in [1e-6, 1e6]: NeuralUCB divides by its float32 design, 1e-300 is 0 there;
 # - alpha, nu <= 1000: the bonus is added to a float32 logit (the paper's grid tops at 10);
 # - horizon, seed: stored as JSON integers and used by numpy, so within a 64-bit integer;
-# - l2_candidates <= 8: PLOT's ladder tops at weight_decay x 10^(K-2), which must stay <= 10 (the
-#   constructor refuses more), and each candidate is another base fit per decide.
+# - l2_candidates <= 7: PLOT's ladder tops at weight_decay x 10^(K-2), which must stay <= 10 (the
+#   constructor refuses more: 7 is the most the default weight_decay 1e-4 allows), and each
+#   candidate is another base fit per decide.
 PARAM_DOMAINS: dict[str, Interval] = {
     "hidden": Interval(1, 4096),
     "batch_size": Interval(1, 4096),
@@ -88,7 +89,7 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "nu": Interval(0, 1000),
     "lam": Interval(1e-6, 1e6),
     "gamma": Interval(0, 1e6, open_low=True),
-    "l2_candidates": Interval(1, 8),
+    "l2_candidates": Interval(1, 7),
 }
 # Where a name means something else in one family: PLOT's nu is a band of NeuralUCB widths
 # (null: none), which must be positive; NeuralUCB's nu may be 0 (no bonus).
