@@ -6,12 +6,16 @@
     python bench/plot_screen.py --trap --policies plot,plot:margin=2
 
 The PLOT study of docs/RESULTS.md chose PLOT's defaults with this on seeds 100-101, which no
-reported table uses; its second round (docs/results/study/round2.md) screened on seeds 102-103,
-one process at a time (``--workers 1``). A run here is the experiment runner's own run
-(``simulator.runs.run_in_process``) without the full-data baseline, whose regret the screen
-does not need, so its reward equals that of ``python -m simulator experiment --first-seed 100``
-for the same cell. ``--trap`` instead runs the XOR trap that ``tests/simulator/test_protocol.py``
-asks PLOT's default to escape (seeds 0-4, 45 batches), for any policy spec.
+reported table uses; its second round (docs/results/study/round2.md) screened on seeds 102-103
+and its third (docs/results/study/round3.md) on 104-105, one process at a time
+(``--workers 1``). A run here is the experiment runner's own run
+(``simulator.runs.run_in_process``, step for step) without the full-data baseline, whose regret
+the screen does not need, so its reward equals that of ``python -m simulator experiment
+--first-seed 100`` for the same cell. For PLOT with ``l2_candidates > 1`` a record also has the
+L2 ladder, the share of batches each candidate decided, the selected L2 at a few batches and
+the final scores (``l2_*``). ``--trap`` instead runs the XOR trap that
+``tests/simulator/test_protocol.py`` asks PLOT's default to escape (seeds 0-4, 45 batches), for
+any policy spec.
 """
 
 from __future__ import annotations

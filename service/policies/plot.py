@@ -106,7 +106,9 @@ class PLOT(Policy):
         the batch: the coin, the margin, the pseudo set and the clone (cloned from it, trained
         with its L2 unless ``clone_weight_decay`` is set) all use it. No per-data-set tuning:
         the data choose the L2. ``K`` times the base training per decide; every candidate's
-        weights and score are in the checkpoint.
+        weights and score are in the checkpoint. Not the default: on the selection seeds
+        (docs/results/study/round3.md) log-loss chose 1e-3 nearly throughout and never 0, which
+        paid on Adult and cost on Bank and MNIST.
     l2_score
         What ``L_k`` sums over the outcomes with ``l2_candidates > 1``: ``"log_loss"`` (the
         default), ``BCE(f_{theta_k}(x), y)`` as above, a proper scoring rule of the probability;
