@@ -120,6 +120,12 @@ def features_from_bytes(blobs: Sequence[bytes], n_features: int) -> np.ndarray:
 _DECISIONS = cast(Table, DecisionRow.__table__)
 _CHECKPOINTS = cast(Table, CheckpointRow.__table__)
 _COUNTERS = cast(Table, CounterRow.__table__)
+_OUTCOMES = cast(Table, OutcomeRow.__table__)
+
+# A policy's highest outcome id (0: none), built once: every write transaction reads it
+_LAST_OUTCOME_ID = select(func.coalesce(func.max(_OUTCOMES.c.id), 0)).where(
+    _OUTCOMES.c.policy_id == bindparam("policy_id")
+)
 
 # PostgreSQL's SQLSTATEs of a transaction it aborted to break a deadlock or a serialisation
 # conflict: the transaction did nothing, and running it again is the documented remedy.
@@ -167,14 +173,7 @@ def _bump_statement(names: tuple[str, ...]) -> Update:
 
 
 def _last_outcome_id(session: Session, policy_id: int) -> int:
-    return int(
-        session.scalar(
-            select(func.coalesce(func.max(OutcomeRow.id), 0)).where(
-                OutcomeRow.policy_id == policy_id
-            )
-        )
-        or 0
-    )
+    return int(session.scalar(_LAST_OUTCOME_ID, {"policy_id": policy_id}) or 0)
 
 
 def _sync_point_statement() -> Select[str, int | None, int]:
@@ -655,7 +654,7 @@ class Store:
             ):
                 raise _moved_on()
             session.execute(
-                insert(OutcomeRow),
+                insert(_OUTCOMES),
                 [
                     {
                         "decision_id": row.id,
@@ -671,8 +670,8 @@ class Store:
             ids = [row.id for row, _ in new]
             for chunk in _chunks(ids):
                 session.execute(
-                    update(DecisionRow)
-                    .where(DecisionRow.id.in_(chunk))
+                    update(_DECISIONS)
+                    .where(_DECISIONS.c.id.in_(chunk))
                     .values(state=DecisionState.RESOLVED)
                 )
             for policy_id in sorted(batches):  # one row-lock order for every transaction
