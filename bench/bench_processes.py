@@ -5,10 +5,11 @@
 
 For 1, 2 and 4 processes: 4 PLOT policies (the default configuration, 20 features), 8 clients
 that each send a decide of 32 applicants to a random process (as a load balancer would), then
-the accepted outcomes to another random one, for ``--seconds``. Printed: decides per second,
-the speed-up over 1 process, HTTP p50/p99 of a decide, and the policy step alone (in process,
-the same policy and data size) for comparison. Also on a SQLite file, where the processes share
-the same protocol (flock files) but SQLite has one writer at a time.
+the accepted outcomes to another random one, for ``--seconds``, in ``--repeats`` rounds over the
+process counts in turn. Printed: decides per second (the median round, and the range over
+rounds), the speed-up over 1 process, HTTP p50/p99 of a decide, and the policy step alone (in
+process, the same policy and data size) for comparison. Also on a SQLite file, where the
+processes share the same protocol (flock files) but SQLite has one writer at a time.
 """
 
 from __future__ import annotations
@@ -48,13 +49,15 @@ def policy_step_ms(batches: int = 40) -> float:
     return 1000 * statistics.median(times[batches // 2 :])
 
 
-def measure(db: str, processes: int, seconds: float, log_dir: Path) -> dict[str, float]:
+def measure(
+    db: str, processes: int, seconds: float, log_dir: Path, round_tag: str = ""
+) -> dict[str, float]:
     with contextlib.ExitStack() as stack:
         urls = [
             stack.enter_context(spawn_server(db, log_path=log_dir / f"s{i}.log")).url
             for i in range(processes)
         ]
-        tag = f"n{processes}"
+        tag = f"{round_tag}n{processes}"  # fresh policies each round
         for p in range(POLICIES):
             body = {"name": f"{tag}-{p}", "algorithm": "plot", "features": FEATURES}
             assert httpx.post(f"{urls[0]}/v1/policies", json=body).is_success
@@ -114,6 +117,13 @@ def main() -> None:
     parser.add_argument("--db", required=True, help="a PostgreSQL URL (an empty database)")
     parser.add_argument("--processes", default="1,2,4")
     parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="rounds over the process counts, in turn (3); a row is the median round, since "
+        "one round's figure moves by a third from run to run on a shared 2-core machine",
+    )
     parser.add_argument("--no-sqlite", action="store_true", help="skip the SQLite file rows")
     args = parser.parse_args()
     counts = [int(n) for n in args.processes.split(",")]
@@ -124,22 +134,35 @@ def main() -> None:
         if not args.no_sqlite:
             targets.append(("SQLite file", f"sqlite:///{tmp}/plot.db"))
         for label, db in targets:
-            base = None
+            rounds: dict[int, list[dict[str, float]]] = {n: [] for n in counts}
+            for r in range(args.repeats):  # the counts in turn, so a slow spell hits them all
+                for n in counts:
+                    found = measure(db, n, args.seconds, Path(tmp), f"r{r}")
+                    rounds[n].append(found)
+                    rate = found["per_s"]
+                    print(f"{label} x{n}, round {r + 1}: {rate:.1f} decides/s", flush=True)
+            medians = {n: _median_round(found) for n, found in rounds.items()}
             for n in counts:
-                found = measure(db, n, args.seconds, Path(tmp))
-                base = base or found["per_s"]
-                rows.append((label, n, found, found["per_s"] / base))
-                print(f"{label} x{n}: {found['per_s']:.1f} decides/s", flush=True)
+                per_s = [found["per_s"] for found in rounds[n]]
+                speedup = medians[n]["per_s"] / medians[counts[0]]["per_s"]
+                rows.append((label, n, medians[n], speedup, min(per_s), max(per_s)))
     print(f"\npolicy step alone (default plot, {FEATURES} features, B = {BATCH}): {step:.1f} ms")
     print(
-        "\n| database | processes | decides/s | speed-up | decide p50 ms | decide p99 ms |"
-        "\n|---|---|---|---|---|---|"
+        f"\nMedian of {args.repeats} rounds per row (decides/s of every round: min-max); "
+        "speed-up = median / the first row's median."
+        "\n\n| database | processes | decides/s | rounds min-max | speed-up | decide p50 ms "
+        "| decide p99 ms |\n|---|---|---|---|---|---|---|"
     )
-    for label, n, found, speedup in rows:
+    for label, n, found, speedup, low, high in rows:
         print(
-            f"| {label} | {n} | {found['per_s']:.1f} | {speedup:.2f}x | {found['p50']:.0f} | "
-            f"{found['p99']:.0f} |"
+            f"| {label} | {n} | {found['per_s']:.1f} | {low:.1f}-{high:.1f} | {speedup:.2f}x "
+            f"| {found['p50']:.0f} | {found['p99']:.0f} |"
         )
+
+
+def _median_round(rounds: list[dict[str, float]]) -> dict[str, float]:
+    """The round whose throughput is the median (its latencies with it)."""
+    return sorted(rounds, key=lambda found: found["per_s"])[len(rounds) // 2]
 
 
 if __name__ == "__main__":
