@@ -21,7 +21,6 @@ from typing import Any, ParamSpec, TypeVar, cast
 import numpy as np
 from sqlalchemy import (
     Engine,
-    Select,
     Table,
     Update,
     bindparam,
@@ -176,21 +175,13 @@ def _last_outcome_id(session: Session, policy_id: int) -> int:
     return int(session.scalar(_LAST_OUTCOME_ID, {"policy_id": policy_id}) or 0)
 
 
-def _sync_point_statement() -> Select[str, int | None, int]:
-    last = (
-        select(func.coalesce(func.max(OutcomeRow.id), 0))
-        .where(OutcomeRow.policy_id == bindparam("policy_id"))
-        .scalar_subquery()
-    )
-    return (
-        select(PolicyRow.mode, CheckpointRow.revision, last)
-        .outerjoin(CheckpointRow, CheckpointRow.policy_id == PolicyRow.id)
-        .where(PolicyRow.id == bindparam("policy_id"))
-    )
-
-
-# Built once: it runs twice per decide, and building a statement costs more than running it.
-_SYNC_POINT = _sync_point_statement()
+# What a policy's stored state has reached (mode, checkpoint revision, last outcome id), built
+# once: it runs twice per decide, and building a statement costs more than running it.
+_SYNC_POINT = (
+    select(PolicyRow.mode, CheckpointRow.revision, _LAST_OUTCOME_ID.scalar_subquery())
+    .outerjoin(CheckpointRow, CheckpointRow.policy_id == PolicyRow.id)
+    .where(PolicyRow.id == bindparam("policy_id"))
+)
 
 
 def _sync_point(session: Session, policy_id: int) -> SyncPoint:
