@@ -53,7 +53,6 @@ from service.core.errors import NotFound, Problem, ServiceError, Unavailable
 from service.db.store import Store
 from service.domain import Checkpoint, LabelledRows, PolicyRecord, SyncPoint
 from service.encoding import ApplicantEncoder
-from service.metrics import ServiceMetrics
 from service.policies import Policy, make_policy
 
 log = logging.getLogger("service.engine")
@@ -61,13 +60,12 @@ log = logging.getLogger("service.engine")
 
 @dataclass
 class LivePolicy:
-    """A policy in memory: the model, its encoder, its lock and a few live counters."""
+    """A policy in memory: the model, its encoder, its lock and how far it has got."""
 
     record: PolicyRecord
     policy: Policy
     encoder: ApplicantEncoder
     lock: threading.Lock
-    pending: int
     # what the model has reached: the revision of the checkpoint it started from or wrote, and
     # the highest outcome id it has learnt (restored or learnt); see Store.sync_point
     reached: SyncPoint
@@ -103,15 +101,12 @@ class LivePolicies:
     ----------
     store
         Where policies, checkpoints and buffers are read from.
-    metrics
-        Where to report each loaded policy's pending count (optional).
     max_live
         The most policies kept in memory (least recently used evicted first).
     """
 
-    def __init__(self, store: Store, metrics: ServiceMetrics | None = None, max_live: int = 256):
+    def __init__(self, store: Store, max_live: int = 256):
         self.store = store
-        self.metrics = metrics
         self.max_live = max_live
         self._live: OrderedDict[str, LivePolicy] = OrderedDict()
         self._loading: dict[str, threading.Lock] = {}
@@ -253,7 +248,7 @@ class LivePolicies:
             # did not read: rebuild it from what is stored now (the lock is held: consistent).
             fresh = self._load(record.name)
             live.record, live.policy, live.encoder = fresh.record, fresh.policy, fresh.encoder
-            live.reached, live.pending = fresh.reached, fresh.pending
+            live.reached = fresh.reached
             return
         if live.encoder.needs_statistics:  # another process may have frozen them since
             refreshed = self.store.get_policy(record.name)
@@ -265,9 +260,6 @@ class LivePolicies:
             stored.revision if checkpoint is None else checkpoint.revision,
             int(rows.outcome_ids[-1]) if len(rows.outcome_ids) else after,
         )
-        live.pending = self.store.policy_stats(record.id).pending
-        if self.metrics:
-            self.metrics.set_pending(record.name, live.pending)
         log.info(
             "policy %s caught up with the database: revision %d, %d outcomes",
             record.name,
@@ -295,10 +287,7 @@ class LivePolicies:
             0 if checkpoint is None else checkpoint.revision,
             int(rows.outcome_ids[-1]) if len(rows.outcome_ids) else 0,
         )
-        stats = self.store.policy_stats(record.id)
         self._names[record.id] = record.name
-        if self.metrics:
-            self.metrics.set_pending(name, stats.pending)
         log.info(
             "loaded policy %s: model version %d, %d labelled rows (%d after the checkpoint) "
             "in %.0f ms",
@@ -313,7 +302,6 @@ class LivePolicies:
             policy,
             ApplicantEncoder(record.n_features, record.schema),
             threading.Lock(),
-            stats.pending,
             reached,
         )
 

@@ -53,6 +53,7 @@ def _start(app: FastAPI, settings: Settings) -> None:
     db = create_db_engine(settings.database_url, settings.sqlite_synchronous, settings.threads)
     upgrade_to_head(db)
     store = Store(db)
+    app.state.metrics.pending.read_from(store.pending_by_policy)
     engine = DecisionEngine(
         store,
         app.state.metrics,

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+import logging
+from collections.abc import Callable, Iterator, Mapping
+
+from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client.core import GaugeMetricFamily, Metric
+from prometheus_client.registry import Collector
+
+log = logging.getLogger("service.metrics")
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 
@@ -51,12 +58,8 @@ class ServiceMetrics:
             ["policy", "source"],
             registry=r,
         )
-        self.pending = Gauge(
-            "plot_pending_decisions",
-            "Accepted decisions awaiting an outcome",
-            ["policy"],
-            registry=r,
-        )
+        self.pending = PendingDecisions()
+        r.register(self.pending)
 
     def observe_request(self, method: str, route: str, status: int, seconds: float) -> None:
         self.requests.labels(method, route, str(status)).inc()
@@ -73,8 +76,43 @@ class ServiceMetrics:
     def observe_outcomes(self, policy: str, source: str, n: int) -> None:
         self.outcomes.labels(policy, source).inc(n)
 
-    def set_pending(self, policy: str, pending: int) -> None:
-        self.pending.labels(policy).set(pending)
-
     def render(self) -> bytes:
         return generate_latest(self.registry)
+
+
+class PendingDecisions(Collector):
+    """``plot_pending_decisions{policy}``, read from the database at each scrape.
+
+    A gauge of state that every process shares: kept per process, it would be each process's
+    own, stale view (outcomes land on any process). Read at scrape time from the counters that
+    the writing transactions keep (one query), every process reports the same figure, for every
+    policy, loaded or not. Until :meth:`read_from` is called (the app's start-up), and if the
+    database does not answer, it reports nothing: the rest of the scrape still comes back.
+    """
+
+    NAME = "plot_pending_decisions"
+    HELP = "Accepted decisions awaiting an outcome (from the database: the same on every process)"
+
+    def __init__(self) -> None:
+        self._read: Callable[[], Mapping[str, int]] | None = None
+
+    def read_from(self, read: Callable[[], Mapping[str, int]]) -> None:
+        """Where the counts come from: ``{policy name: pending}``."""
+        self._read = read
+
+    def describe(self) -> Iterator[Metric]:
+        # without it, registering would call collect(), before the database is there
+        yield GaugeMetricFamily(self.NAME, self.HELP, labels=["policy"])
+
+    def collect(self) -> Iterator[Metric]:
+        if self._read is None:
+            return
+        try:
+            counts = self._read()
+        except Exception as error:  # a scrape must not fail because the database did
+            log.warning("pending decisions not reported: database: %s", type(error).__name__)
+            return
+        family = GaugeMetricFamily(self.NAME, self.HELP, labels=["policy"])
+        for name, pending in sorted(counts.items()):
+            family.add_metric([name], pending)
+        yield family

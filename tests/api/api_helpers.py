@@ -3,6 +3,7 @@ imported as ``conftest``, so ``from conftest import ...`` could find the wrong o
 
 from __future__ import annotations
 
+import re
 import sqlite3
 import warnings
 from pathlib import Path
@@ -77,3 +78,13 @@ def table_counts(path: Path) -> dict[str, int]:
             t: connection.execute(f"SELECT count(*) FROM {t}").fetchone()[0]
             for t in ("policies", "decisions", "outcomes", "checkpoints")
         }
+
+
+def metric_samples(text: str, name: str) -> list[tuple[dict[str, str], float]]:
+    """The samples of metric ``name`` in a Prometheus text exposition: (labels, value)."""
+    samples = []
+    for line in text.splitlines():
+        if line.startswith(name + "{") or line.startswith(name + " "):
+            labels = dict(re.findall(r'(\w+)="([^"]*)"', line.split(" ")[0]))
+            samples.append((labels, float(line.rsplit(" ", 1)[1])))
+    return samples

@@ -7,7 +7,7 @@ import re
 import sqlite3
 
 from alembic import command
-from api_helpers import create_policy, decide, feedback
+from api_helpers import create_policy, decide, feedback, metric_samples
 
 from service.db.migrate import alembic_config
 
@@ -44,11 +44,9 @@ def test_readyz_loads_no_policy(open_app, db_path):
 
 
 def _sample(text: str, name: str, **labels: str) -> float:
-    for line in text.splitlines():
-        if line.startswith(name + "{") or line.startswith(name + " "):
-            found = dict(re.findall(r'(\w+)="([^"]*)"', line.split(" ")[0]))
-            if all(found.get(k) == v for k, v in labels.items()):
-                return float(line.rsplit(" ", 1)[1])
+    for found, value in metric_samples(text, name):
+        if all(found.get(k) == v for k, v in labels.items()):
+            return value
     raise AssertionError(f"no sample {name} {labels}")
 
 

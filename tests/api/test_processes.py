@@ -18,7 +18,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from api_helpers import FAST, FAST_CLONE, TestClient, applicants, label
+from api_helpers import FAST, FAST_CLONE, TestClient, applicants, label, metric_samples
 
 from service.core.config import Settings
 from service.db.session import create_db_engine
@@ -34,6 +34,7 @@ POLICIES = {
     "ucb": {"algorithm": "neuralucb", "features": 3, "params": {**FAST, "seed": 4}},
     "named": {"algorithm": "plot", "schema": NAMED, "params": {**FAST, **FAST_CLONE, "seed": 5}},
 }
+PENDING = "plot_pending_decisions"
 # what must be equal, bit for bit, whichever process decided
 COMPARED = ("accept", "p_base", "p_decide", "exploratory", "pseudo_labelled", "model_version")
 
@@ -99,7 +100,13 @@ def test_three_processes_decide_as_one(database_url, tmp_path):
         create_policies(clients[0])
         got = play(clients)
         stats = {name: clients[2].get(f"/v1/policies/{name}").json()["stats"] for name in POLICIES}
+        gauges = [
+            {s["policy"]: v for s, v in metric_samples(c.get("/metrics").text, PENDING)}
+            for c in clients
+        ]
     assert [[d[k] for k in COMPARED] for d in got] == [[d[k] for k in COMPARED] for d in expected]
+    # the pending gauge is the database's, the same on every process (outcomes landed on all)
+    assert gauges == [{name: stats[name]["pending"] for name in POLICIES}] * 3
     for name in POLICIES:
         mine = [d["model_version"] for d in got if d["policy"] == name]
         trained = [v for v in mine[::8] if v > 0]  # one per batch of 8
