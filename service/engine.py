@@ -17,7 +17,6 @@ import numpy as np
 
 from service.budget import Spent, left
 from service.controls import ControlledBatch, decide_batch
-from service.core.clock import utcnow
 from service.core.errors import Conflict, InvalidInput, Problem, ServiceError
 from service.db.store import Store, features_to_bytes, new_id
 from service.domain import (
@@ -56,7 +55,9 @@ class DecisionEngine:
     max_batch, max_outcomes
         The most applicants per decide and outcomes per feedback (or loans per import).
     clock
-        The current time (aware UTC); the outcome deadline is measured with it.
+        The current time (aware UTC); decisions are stamped and the outcome deadline is
+        measured with it. None: the database's clock (:attr:`Store.now`), the one clock that
+        every process on a shared database reads.
     max_live
         The most policies kept in memory (:class:`~service.live.LivePolicies`).
     cost_limits
@@ -70,7 +71,7 @@ class DecisionEngine:
         metrics: ServiceMetrics | None = None,
         max_batch: int = 1024,
         max_outcomes: int = 10_000,
-        clock: Callable[[], datetime] = utcnow,
+        clock: Callable[[], datetime] | None = None,
         max_live: int = 256,
         cost_limits: CostLimits | None = None,
     ):
@@ -78,9 +79,9 @@ class DecisionEngine:
         self.metrics = metrics
         self.max_batch = max_batch
         self.max_outcomes = max_outcomes
-        self.clock = clock
+        self.clock = clock or store.now
         self.cost_limits = cost_limits
-        self.live = LivePolicies(store, metrics, max_live)
+        self.live = LivePolicies(store, max_live)
 
     # -- policies --------------------------------------------------------------------------------
     def create_policy(self, spec: PolicySpec) -> PolicyRecord:
@@ -205,20 +206,16 @@ class DecisionEngine:
                     expected=live.reached,
                 )
             live.freeze_schema(batch.frozen_schema)
-            accepted = int(decisions.accept.sum())
-            resolved = len(deadline.ids) if deadline else 0
-            live.pending += accepted - resolved
             if self.metrics:
                 self.metrics.observe_decide(
                     name,
                     time.perf_counter() - started,
                     len(results),
-                    accepted,
+                    int(decisions.accept.sum()),
                     int(decisions.exploratory.sum()),
                 )
                 if deadline and deadline.action == DeadlineAction.DEFAULT:
-                    self.metrics.observe_outcomes(name, OutcomeSource.DEADLINE, resolved)
-                self.metrics.set_pending(name, live.pending)
+                    self.metrics.observe_outcomes(name, OutcomeSource.DEADLINE, len(deadline.ids))
         return results
 
     def _spent(self, record: PolicyRecord) -> Spent:
@@ -293,12 +290,10 @@ class DecisionEngine:
                     live.reached = replace(
                         live.reached, last_outcome_id=recorded.last_outcome_ids[policy_id]
                     )
-                    live.pending -= len(y)
                     if self.metrics:
                         self.metrics.observe_outcomes(
                             live.record.name, OutcomeSource.CLIENT, len(y)
                         )
-                        self.metrics.set_pending(live.record.name, live.pending)
         return recorded.statuses
 
     # -- history ---------------------------------------------------------------------------------

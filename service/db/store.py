@@ -15,7 +15,7 @@ import uuid
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
 from typing import Any, ParamSpec, TypeVar, cast
 
 import numpy as np
@@ -222,6 +222,19 @@ class Store:
         self._write = writer_sessions(engine)
         self._read = reader_sessions(engine)
         self._locks = process_locks(engine)
+        # One clock for every process on the database: PostgreSQL's own (replicas on several
+        # machines may disagree by seconds, and a deadline compares times two of them took).
+        # A SQLite file has one machine, whose clock is this process's.
+        self.now: Callable[[], datetime] = (
+            utcnow if engine.dialect.name == "sqlite" else self._database_now
+        )
+
+    def _database_now(self) -> datetime:
+        """The database server's current time, aware UTC (``clock_timestamp()``: the time of
+        the call, not of the transaction's start)."""
+        with self.engine.connect() as connection:
+            stamp = connection.exec_driver_sql("SELECT clock_timestamp()").scalar_one()
+        return stamp.astimezone(UTC)
 
     # -- serialisation across processes ----------------------------------------------------------
     def holding(self, policy_ids: Sequence[int]) -> AbstractContextManager[None]:
@@ -261,7 +274,7 @@ class Store:
             max_exploratory=spec.max_exploratory,
             outcome_deadline_seconds=spec.outcome_deadline_seconds,
             deadline_action=spec.deadline_action,
-            created_at=utcnow(),
+            created_at=self.now(),
             rules=spec.rules,
             exploration_budget=spec.exploration_budget,
             mode=spec.mode,
@@ -293,6 +306,17 @@ class Store:
     def count_policies(self) -> int:
         with self._read() as session:
             return int(session.scalar(select(func.count()).select_from(PolicyRow)) or 0)
+
+    def pending_by_policy(self) -> dict[str, int]:
+        """Every policy's accepted decisions awaiting an outcome, by name (one query over the
+        counters: the same figure whichever process asks)."""
+        with self._read() as session:
+            rows = session.execute(
+                select(PolicyRow.name, CounterRow.pending).join(
+                    CounterRow, CounterRow.policy_id == PolicyRow.id
+                )
+            ).all()
+        return {name: int(pending) for name, pending in rows}
 
     def policy_stats(self, policy_id: int) -> PolicyStats:
         """The policy's counts (one row: kept by the writing transactions); imported history
@@ -433,7 +457,7 @@ class Store:
         what is stored (a fence should the lock have been lost, e.g. its connection dropped),
         and a mismatch stores nothing (:func:`_moved_on`).
         """
-        now = now or utcnow()
+        now = now or self.now()
         with self._write.begin() as session:
             stored = _sync_point(session, policy_id)
             if expected is not None and stored != expected:
@@ -602,7 +626,7 @@ class Store:
         ``n_features`` gives the width of each policy whose decisions may take outcomes (the
         policies the engine holds); a new outcome of any other policy is a bug of the caller.
         """
-        now = now or utcnow()
+        now = now or self.now()
         with self._write.begin() as session:
             known: dict[str, StoredDecision] = {}
             unique = list(dict.fromkeys(item.decision_id for item in items))
@@ -707,7 +731,7 @@ class Store:
                 DecisionState.RESOLVED,
                 OutcomeSource.BULK,
                 batch,
-                utcnow(),
+                self.now(),
             )
             _bump(
                 session,
@@ -739,7 +763,7 @@ class Store:
         restart replays them exactly like outcomes. ``frozen_schema``: the applicant statistics,
         if this import was the policy's first batch of applicants.
         """
-        batch, now = new_id(), now or utcnow()
+        batch, now = new_id(), now or self.now()
         with self._write.begin() as session:
             last = expected_last_outcome_id
             if last is not None and _last_outcome_id(session, policy_id) != last:
@@ -1050,7 +1074,7 @@ class Store:
     ) -> list[int]:
         """How many accepted decisions await their outcome, by age: ``len(edges) + 1`` counts,
         younger than ``edges[0]``, between consecutive edges (ascending), older than the last."""
-        now = now or utcnow()
+        now = now or self.now()
         cutoffs = [now - timedelta(seconds=edge) for edge in edges_seconds]
         created = DecisionRow.created_at
         columns = [func.coalesce(func.sum(case((created > cutoffs[0], 1), else_=0)), 0)]

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+from datetime import UTC, datetime, timedelta
+
 import numpy as np
-from api_helpers import create_policy, decide, feedback, table_counts
+from api_helpers import TestClient, create_policy, decide, feedback, table_counts
+
+from service.core import clock
+from service.core.config import Settings
+from service.main import create_app
 
 # every base reject is pseudo-labelled (no margin), so a policy that has learnt to reject
 # everyone still explores: what the budget has to cap
@@ -84,3 +90,30 @@ def test_deadline_drop_expires_overdue_loans_without_learning_them(client):
     assert response.status_code == 409
     assert response.json()["detail"][0]["type"] == "expired"
     assert client.get("/v1/policies/d").json()["stats"]["outcomes"] == 0
+
+
+class _TwoHoursAhead(datetime):
+    """This process's clock, two hours fast (a replica whose clock is wrong)."""
+
+    @classmethod
+    def now(cls, tz=None):  # type: ignore[override]
+        return datetime.now(tz) + timedelta(hours=2)
+
+
+def test_deadlines_and_stamps_use_the_databases_clock(postgres_url, monkeypatch):
+    """On PostgreSQL, decisions are stamped and deadlines measured by the database's clock:
+    a process whose own clock is two hours fast neither resolves another's loans early (an
+    hour's deadline) nor stamps its decisions in the future."""
+    with TestClient(create_app(Settings(database_url=postgres_url))) as client:
+        create_policy(client, "d", outcome_deadline_seconds=3600, deadline_action="default")
+        first = decide(client, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], "d")
+        monkeypatch.setattr(clock, "datetime", _TwoHoursAhead)
+        assert clock.utcnow() - datetime.now(UTC) > timedelta(hours=1)  # the skew is in place
+        second = decide(client, [[1.0, 1.0, 1.0]], "d")
+        stats = client.get("/v1/policies/d").json()["stats"]
+        stamped = client.get(f"/v1/decisions/{second[0]['decision_id']}").json()["created_at"]
+    assert second[0]["model_version"] == 0  # nothing resolved, nothing learnt
+    assert stats["outcomes"] == 0 and stats["pending"] == 2 + int(second[0]["accept"])
+    assert all(d["accept"] for d in first)
+    lag = datetime.fromisoformat(stamped) - datetime.now(UTC)
+    assert abs(lag) < timedelta(minutes=5)
