@@ -1,6 +1,8 @@
 """Which pseudo-labelled applicants does PLOT's clone lend to? A table by base logit and label.
 
     python bench/pseudo_label_anatomy.py --dataset adult --steps 300 --seed 100
+    python bench/pseudo_label_anatomy.py --dataset adult --steps 300 --seed 100 \
+        --policies plot,plot:weight=0.1 --null-clone
 
 Runs PLOT in process (cold start, i.i.d. batches, outcomes at once) and, for every pseudo-labelled
 applicant, records its base-model logit, its true label and whether the clone accepted it. It
@@ -8,34 +10,93 @@ prints, per base-logit bucket and label, how many were pseudo-labelled and the s
 once for the authors' settings (``plot_paper``) and once for the default ``plot``. It is the
 measurement behind the study in docs/RESULTS.md: why the authors' clone lends to pseudo-labelled
 defaulters nearly as often as to repayers, and what the default does instead.
+
+With ``--null-clone`` each batch that has pseudo points also trains a *null clone*: a copy of the
+same base model, trained with the policy's own clone trainer for the same number of steps, from a
+copy of the policy's generator state (so the policy's own trajectory is unchanged), on the
+labelled rows only, with no pseudo row. Two columns more give, per bucket and label, the share of
+the pseudo-labelled applicants the null clone accepts: what the clone's extra training would lend
+to without the pseudo labels. A second table gives, among the applicants of those batches that
+were *not* pseudo-labelled, the share whose decision the clone and the null clone flip against
+the base model. The real clone minus the null clone is the effect of the pseudo labels.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import itertools
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
 from service.policies import make_policy
+from service.policies.network import MLP
+from service.policies.plot import PLOT
 from simulator.datasets import load_dataset
 from simulator.specs import parse_policy
 
 BUCKETS = [-np.inf, -20, -10, -5, -2, -1, 0]
 
 
-def anatomy(spec: str, dataset_name: str, steps: int, seed: int) -> list[str]:
-    """The table's rows for one policy spec (``algorithm[:name=value...]``)."""
+@dataclass
+class NullClone:
+    """Wraps a PLOT policy's ``_optimistic_clone`` so that every clone it trains is shadowed by a
+    null clone: the same base, the same trainer and step budget, a copy of the generator state,
+    the labelled rows only. ``last`` is the null clone of the latest batch (None if it had no
+    pseudo point)."""
+
+    policy: PLOT
+    last: MLP | None = None
+    _original: Any = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._original = self.policy._optimistic_clone
+        self.policy._optimistic_clone = self._clone  # type: ignore[method-assign]
+
+    def _clone(self, pseudo_X: torch.Tensor) -> MLP:
+        policy = self.policy
+        state = copy.deepcopy(policy._rng.bit_generator.state)
+        clone = self._original(pseudo_X)  # the policy's own clone, from its own generator
+        null = policy._model.clone()  # the base model is unchanged by the clone's training
+        generator = np.random.default_rng()
+        generator.bit_generator.state = state
+        steps = 8 * policy.steps if policy.clone_steps is None else policy.clone_steps
+        policy._clone_trainer.fit(
+            null, policy._buffer.X, policy._buffer.y, policy._buffer.rows(), steps, generator
+        )
+        self.last = null
+        return clone
+
+
+def _share(values: np.ndarray, mask: np.ndarray) -> str:
+    return f"{values[mask].mean():.2f}" if mask.any() else "-"
+
+
+def anatomy(
+    spec: str, dataset_name: str, steps: int, seed: int, null_clone: bool = False
+) -> tuple[list[str], list[str]]:
+    """The table's rows for one policy spec (``algorithm[:name=value...]``), and with
+    ``null_clone`` the row of the flip table (else an empty list)."""
     dataset = load_dataset(dataset_name)
     algorithm, params = parse_policy(spec, {})
     policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
+    probe = None
+    if null_clone:
+        if not isinstance(policy, PLOT):
+            raise SystemExit(f"--null-clone needs a PLOT policy, got {spec!r}")
+        probe = NullClone(policy)
     rng = np.random.default_rng(seed)
-    logits, labels, accepted = [], [], []
+    logits, labels, accepted, null_accepted = [], [], [], []
+    flips_clone, flips_null = [], []
     for _ in tqdm(range(steps), desc=spec, leave=False):
         rows = rng.integers(0, len(dataset.y), size=32)
         X = dataset.X[rows]
+        if probe is not None:
+            probe.last = None
         decisions = policy.decide(X)
         pseudo = decisions.pseudo_labelled
         if pseudo.any():
@@ -43,22 +104,42 @@ def anatomy(spec: str, dataset_name: str, steps: int, seed: int) -> list[str]:
             logits.append(base)
             labels.append(dataset.y[rows][pseudo])
             accepted.append(decisions.accept[pseudo])
+            if probe is not None and probe.last is not None:
+                features = torch.as_tensor(X, dtype=torch.float32)
+                null_accept = probe.last.logits(features).numpy() >= 0
+                base_accept = policy._model.logits(features).numpy() >= 0  # the base, unchanged
+                null_accepted.append(null_accept[pseudo])
+                flips_clone.append((decisions.accept != base_accept)[~pseudo])
+                flips_null.append((null_accept != base_accept)[~pseudo])
         policy.learn(X[decisions.accept], dataset.y[rows][decisions.accept])
     f, y, a = (np.concatenate(v) if v else np.empty(0) for v in (logits, labels, accepted))
+    n = np.concatenate(null_accepted) if null_accepted else np.empty(0)
     lines = []
     for low, high in itertools.pairwise(BUCKETS):
         cells = []
         for label in (1, 0):
             inside = (f >= low) & (f < high) & (y == label)
-            rate = f"{a[inside].mean():.2f}" if inside.any() else "-"
-            cells.append(f"{int(inside.sum())} | {rate}")
+            cell = f"{int(inside.sum())} | {_share(a, inside)}"
+            if null_clone:
+                cell += f" | {_share(n, inside)}"
+            cells.append(cell)
         lines.append(f"| {spec} | [{low:g}, {high:g}) | {' | '.join(cells)} |")
+    if null_clone:
+        cells = [
+            f"{int((y == label).sum())} | {_share(a, y == label)} | {_share(n, y == label)}"
+            for label in (1, 0)
+        ]
+        lines.append(f"| {spec} | all | {' | '.join(cells)} |")
+        fc, fn = (np.concatenate(v) if v else np.empty(0) for v in (flips_clone, flips_null))
+        every = np.ones(len(fc), bool)
+        flips = [f"| {spec} | {len(fc)} | {_share(fc, every)} | {_share(fn, every)} |"]
+        return lines, flips
     rates = [a[y == label].mean() if (y == label).any() else float("nan") for label in (1, 0)]
     lines.append(
         f"| {spec} | all | {int((y == 1).sum())} | {rates[0]:.2f} | "
         f"{int((y == 0).sum())} | {rates[1]:.2f} |"
     )
-    return lines
+    return lines, []
 
 
 def main() -> None:
@@ -67,13 +148,35 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--policies", default="plot_paper,plot")
+    parser.add_argument(
+        "--null-clone",
+        action="store_true",
+        help="also the share a null clone (same base and budget, no pseudo rows) accepts",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"{args.dataset}, T = {args.steps}, seed {args.seed}: pseudo-labelled applicants")
-    print("| policy | base logit | repayers | accepted | defaulters | accepted |")
-    print("|---|---|---|---|---|---|")
+    if args.null_clone:
+        print(
+            "| policy | base logit | repayers | accepted | null accepted "
+            "| defaulters | accepted | null accepted |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+    else:
+        print("| policy | base logit | repayers | accepted | defaulters | accepted |")
+        print("|---|---|---|---|---|---|")
+    flip_rows = []
     for spec in args.policies.split(","):
-        print("\n".join(anatomy(spec, args.dataset, args.steps, args.seed)), flush=True)
+        lines, flips = anatomy(spec, args.dataset, args.steps, args.seed, args.null_clone)
+        print("\n".join(lines), flush=True)
+        flip_rows += flips
+    if args.null_clone:
+        print()
+        print("Applicants not pseudo-labelled, in batches with pseudo points: decision flipped")
+        print("against the base model")
+        print("| policy | applicants | by the clone | by the null clone |")
+        print("|---|---|---|---|")
+        print("\n".join(flip_rows))
 
 
 if __name__ == "__main__":
