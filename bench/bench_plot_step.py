@@ -15,28 +15,41 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from typing import cast
 
 import numpy as np
 import torch
 
-from service.policies import PLOT
 from service.policies import trainer as trainer_module
 from service.policies.network import MLP
+from service.policies.plot import PLOT
 from service.policies.plot_paper import PaperPLOT
+from service.policies.trainer import Trainer
 
 
 class PlainTorchTrainer:
-    """The textbook loop, as a drop-in for ``service.policies.trainer.Trainer``."""
+    """The textbook loop (autograd and ``torch.optim.Adam``), a duck-typed drop-in for
+    ``service.policies.trainer.Trainer`` at the settings timed here (no options beyond them)."""
 
     def __init__(self, lr: float = 0.01, batch_size: int = 32):
         self.lr, self.batch_size = lr, batch_size
 
-    def fit(self, net: MLP, X, y, rows, steps, rng, weight=None) -> None:
+    def fit(
+        self,
+        net: MLP,
+        X: torch.Tensor,
+        y: torch.Tensor,
+        rows: np.ndarray,
+        steps: int,
+        rng: np.random.Generator,
+        weight: torch.Tensor | None = None,
+    ) -> None:
         d, h = net.n_features, net.hidden
-        module = torch.nn.Sequential(torch.nn.Linear(d, h), torch.nn.ReLU(), torch.nn.Linear(h, 1))
+        first, last = torch.nn.Linear(d, h), torch.nn.Linear(h, 1)
+        module = torch.nn.Sequential(first, torch.nn.ReLU(), last)
         with torch.no_grad():
-            module[0].weight.copy_(net.W1.T), module[0].bias.copy_(net.b1)
-            module[2].weight.copy_(net.w2[None]), module[2].bias.copy_(net.b2)
+            first.weight.copy_(net.W1.T), first.bias.copy_(net.b1)
+            last.weight.copy_(net.w2[None]), last.bias.copy_(net.b2)
         optimizer = torch.optim.Adam(module.parameters(), lr=self.lr)
         if isinstance(rows, int | np.integer):
             draws = rng.integers(0, int(rows), size=(steps, self.batch_size))
@@ -112,7 +125,7 @@ def main() -> None:
             # epsilon = 1: the clone is trained every batch (the worst case, and the timed one)
             policy = policy_class(X.shape[1], epsilon=1.0, seed=0)
             if plain:
-                policy._trainer = policy._clone_trainer = PlainTorchTrainer()
+                policy._trainer = policy._clone_trainer = cast(Trainer, PlainTorchTrainer())
             rows = rng.integers(0, len(X), size=n_labelled)
             policy.learn(X[rows], y[rows])
             repeats = max(3, args.repeats // 6) if plain else args.repeats
@@ -146,7 +159,7 @@ def regret_check(seeds: int = 3, steps: int = 200) -> None:
         for seed in range(seeds):
             policy = PaperPLOT(adult.n_features, seed=seed)
             if trainer != "fast":
-                policy._trainer = policy._clone_trainer = PlainTorchTrainer()
+                policy._trainer = policy._clone_trainer = cast(Trainer, PlainTorchTrainer())
             record = run_episode(LocalClient(policy), adult, baseline, Episode(steps, 32, seed))
             regrets.append(record["regret"])
         print(

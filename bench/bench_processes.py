@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import statistics
 import tempfile
 import threading
@@ -28,7 +29,7 @@ import numpy as np
 from service.policies import make_policy
 from simulator.server import spawn_server
 
-FEATURES, BATCH, POLICIES, CLIENTS = 20, 32, 4, 8
+FEATURES, BATCH, POLICIES = 20, 32, 4
 
 
 def truth(X: np.ndarray) -> np.ndarray:
@@ -50,13 +51,14 @@ def policy_step_ms(batches: int = 40) -> float:
 
 
 def measure(
-    db: str, processes: int, seconds: float, log_dir: Path, round_tag: str = ""
+    db: str, processes: int, seconds: float, log_dir: Path, round_tag: str = "", clients: int = 8
 ) -> dict[str, float]:
     with contextlib.ExitStack() as stack:
-        urls = [
-            stack.enter_context(spawn_server(db, log_path=log_dir / f"s{i}.log")).url
+        servers = [
+            stack.enter_context(spawn_server(db, log_path=log_dir / f"s{i}.log"))
             for i in range(processes)
         ]
+        urls = [server.url for server in servers]
         tag = f"{round_tag}n{processes}"  # fresh policies each round
         for p in range(POLICIES):
             body = {"name": f"{tag}-{p}", "algorithm": "plot", "features": FEATURES}
@@ -93,14 +95,17 @@ def measure(
                     )
                     assert answer.status_code == 200, answer.text
 
-        threads = [threading.Thread(target=client, args=(s,)) for s in range(CLIENTS)]
+        threads = [threading.Thread(target=client, args=(s,)) for s in range(clients)]
         for thread in threads:
             thread.start()
         time.sleep(min(10.0, seconds / 3))  # past the cold starts and first loads
+        server_pids = [server.process.pid for server in servers]
         warm.set()
+        before = cpu_snapshot(server_pids)
         time.sleep(seconds)
         with lock:
             count = len(latencies)
+        after = cpu_snapshot(server_pids)
         done.set()
         for thread in threads:
             thread.join()
@@ -109,7 +114,38 @@ def measure(
         "per_s": count / seconds,
         "p50": ms[len(ms) // 2],
         "p99": ms[min(len(ms) - 1, int(0.99 * len(ms)))],
+        # cores kept busy over the window, by whom
+        **{key: (after[key] - before[key]) / seconds for key in before},
     }
+
+
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _process_cpu(stat: str, with_children: bool = False) -> float:
+    """CPU seconds of a /proc/<pid>/stat line (utime + stime, and its reaped children's)."""
+    fields = stat.rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
+    used = int(fields[11]) + int(fields[12])  # utime, stime
+    if with_children:
+        used += int(fields[13]) + int(fields[14])  # cutime, cstime
+    return used / _TICK
+
+
+def cpu_snapshot(server_pids: list[int]) -> dict[str, float]:
+    """CPU seconds so far of the server processes, of PostgreSQL (every ``postgres`` process,
+    with the backends that have exited, which the postmaster has reaped), of this process (the
+    clients), and of the whole machine (busy = all but idle and iowait)."""
+    servers = sum(_process_cpu(Path(f"/proc/{pid}/stat").read_text()) for pid in server_pids)
+    database = 0.0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError):
+            line = stat.read_text()
+            if line.split(" (", 1)[1].startswith("postgres)"):
+                database += _process_cpu(line, with_children=True)
+    clients = _process_cpu(Path("/proc/self/stat").read_text())
+    total = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    busy = (sum(total) - total[3] - total[4]) / _TICK  # all but idle and iowait
+    return {"servers": servers, "database": database, "clients": clients, "machine": busy}
 
 
 def main() -> None:
@@ -124,6 +160,9 @@ def main() -> None:
         help="rounds over the process counts, in turn (3); a row is the median round, since "
         "one round's figure moves by a third from run to run on a shared 2-core machine",
     )
+    parser.add_argument(
+        "--clients", type=int, default=8, help="client threads, each one request at a time (8)"
+    )
     parser.add_argument("--no-sqlite", action="store_true", help="skip the SQLite file rows")
     args = parser.parse_args()
     counts = [int(n) for n in args.processes.split(",")]
@@ -137,7 +176,7 @@ def main() -> None:
             rounds: dict[int, list[dict[str, float]]] = {n: [] for n in counts}
             for r in range(args.repeats):  # the counts in turn, so a slow spell hits them all
                 for n in counts:
-                    found = measure(db, n, args.seconds, Path(tmp), f"r{r}")
+                    found = measure(db, n, args.seconds, Path(tmp), f"r{r}", args.clients)
                     rounds[n].append(found)
                     rate = found["per_s"]
                     print(f"{label} x{n}, round {r + 1}: {rate:.1f} decides/s", flush=True)
@@ -150,13 +189,18 @@ def main() -> None:
     print(
         f"\nMedian of {args.repeats} rounds per row (decides/s of every round: min-max); "
         "speed-up = median / the first row's median."
+        " Cores busy over the median round's window (of 2): the server processes, the database"
+        " (PostgreSQL's processes; a SQLite file has none), the benchmark's own clients, and the"
+        " whole machine."
         "\n\n| database | processes | decides/s | rounds min-max | speed-up | decide p50 ms "
-        "| decide p99 ms |\n|---|---|---|---|---|---|---|"
+        "| decide p99 ms | cores: servers | database | clients | machine |"
+        "\n|---|---|---|---|---|---|---|---|---|---|---|"
     )
     for label, n, found, speedup, low, high in rows:
         print(
             f"| {label} | {n} | {found['per_s']:.1f} | {low:.1f}-{high:.1f} | {speedup:.2f}x "
-            f"| {found['p50']:.0f} | {found['p99']:.0f} |"
+            f"| {found['p50']:.0f} | {found['p99']:.0f} | {found['servers']:.2f} "
+            f"| {found['database']:.2f} | {found['clients']:.2f} | {found['machine']:.2f} |"
         )
 
 

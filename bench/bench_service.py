@@ -52,7 +52,7 @@ from service.db.session import create_db_engine
 from service.db.store import Store
 from service.domain import PolicySpec
 from service.engine import DecisionEngine
-from service.policies import PLOT
+from service.policies.plot import PLOT
 from simulator.server import spawn_server
 
 REPO = Path(__file__).resolve().parents[1]
