@@ -57,6 +57,9 @@ class Interval:
 # Why each bound that is not the parameter's mathematical domain:
 # - lr <= 1, weight <= 1e6, weight decays <= 10, prior <= 1e4: Adam's moments are float32;
 #   larger values overflow them and the weights become NaN for good (and lr > 1 is no rate);
+# - clone_anchor in (0, 100]: a proximal pull toward the base weights (null: none, so 0 is not
+#   a second spelling of it); at 100 the clone already stays within Adam's step size (lr) of its
+#   base, so a larger pull buys nothing, and mu theta must stay far from float32's range;
 # - tau in [0, 100]: a margin, exp(-tau) overflows below -709 (the theorem schedule's sigmoid);
 # - delta in [1e-9, 1): a confidence; the schedule takes sqrt(log(6 t^2 ln t / delta)): beyond
 #   delta ~ 59 that log is negative, and a delta of 1e-300 makes it infinite;
@@ -76,6 +79,7 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "lr": Interval(0, 1, open_low=True),
     "weight_decay": Interval(0, 10),
     "clone_weight_decay": Interval(0, 10),
+    "clone_anchor": Interval(0, 100, open_low=True),
     "prior": Interval(0, 10_000),
     "epsilon": Interval(0, 1),
     "epsilon_start": Interval(0, 1, open_low=True),

@@ -72,6 +72,24 @@ class PLOT(Policy):
     clone_weight_decay
         L2 penalty of the clone's training; None: the base model's ``weight_decay``. A stronger
         one keeps the clone from memorising a pseudo point its labelled neighbours contradict.
+    clone_anchor
+        None (the default): the clone's only penalty is its L2, a pull toward zero. A number
+        ``mu > 0``: the clone's loss also has the proximal term ``(mu / 2) |theta - theta_t|^2``,
+        a pull toward the base weights ``theta_t`` it was copied from (its trainer adds
+        ``mu (theta - theta_t)`` to the gradient, besides the L2)::
+
+            L^C_mu(theta) = L^C(theta) / n + (mu / 2) |theta - theta_t|^2
+
+        ``n`` the rows it trains on (the trainer's loss is a mean). Why: with the L2 alone the
+        labelled rows barely constrain a pseudo point's gradient direction, so the clone's
+        optimum lends to every near-boundary reject (docs/RESULTS.md, round 4). Linearised
+        around ``theta_t``, the anchored clone raises the logit at a pseudo point ``x`` by
+        about ``(W / n) (1 - sigmoid(f(x))) g^T (H + mu I)^-1 g``, ``g`` the base network's
+        gradient at ``x`` and ``H`` the mean curvature of the labelled loss: a bonus that is
+        large only for applicants unlike the labelled data, with ``mu`` setting its scale as
+        NeuralUCB's ridge does (and fading as ``1 / n`` where ``mu`` dominates ``H``). Off by
+        default: in round 5 (docs/results/study/round5.md) ``mu = 0.1`` earned more on Bank and
+        MNIST and less on Adult, and left PLOT trapped in the XOR scenario on 4 of 5 seeds.
     decide_with
         ``"clone"``: the clone decides the whole batch (Algorithm 1). ``"selected"``: the clone
         decides only the pseudo-labelled points and the base model the others (the authors' code).
@@ -157,6 +175,7 @@ class PLOT(Policy):
         decide_with: str = "clone",
         margin: float | None = 6.0,
         clone_weight_decay: float | None = None,
+        clone_anchor: float | None = None,
         weight_schedule: str = "constant",
         tau: float = 0.5,
         delta: float = 0.1,
@@ -197,6 +216,10 @@ class PLOT(Policy):
             raise ValueError(
                 f"clone_weight_decay must be finite and >= 0, got {clone_weight_decay}"
             )
+        if clone_anchor is not None and not (0 < clone_anchor < math.inf):
+            raise ValueError(
+                f"clone_anchor must be a positive finite number or None, got {clone_anchor}"
+            )
         if not (isinstance(l2_candidates, int) and l2_candidates >= 1):
             raise ValueError(f"l2_candidates must be an integer >= 1, got {l2_candidates!r}")
         if l2_score not in ("log_loss", "reward"):
@@ -216,6 +239,7 @@ class PLOT(Policy):
         self.decide_with = decide_with
         self.margin = margin
         self.clone_weight_decay = clone_weight_decay
+        self.clone_anchor = clone_anchor
         self.weight_schedule = weight_schedule
         self.tau = tau
         self.delta = delta
@@ -378,6 +402,9 @@ class PLOT(Policy):
                 steps,
                 self._rng,
                 weight=self._buffer.weight if weighted else None,
+                # the proximal pull toward the base weights the clone was copied from
+                anchor=None if self.clone_anchor is None else self._model.theta,
+                anchor_weight=self.clone_anchor or 0.0,
             )
         return clone
 

@@ -53,6 +53,11 @@ class Trainer:
         call adds ``lambda / len(rows)`` to ``weight_decay``. Strong while the rows are few,
         fading as they accumulate.
 
+    A call may also pull the weights toward a fixed point ``theta_0`` instead of toward zero
+    (``fit(..., anchor=theta_0, anchor_weight=mu)``): the proximal term
+    ``(mu / 2) |theta - theta_0|^2`` of the loss adds ``mu (theta - theta_0)`` to the gradient,
+    on top of the L2. PLOT's ``clone_anchor`` uses it to keep the clone near its base model.
+
     Examples
     --------
     >>> import numpy as np, torch
@@ -97,6 +102,8 @@ class Trainer:
         steps: int,
         rng: np.random.Generator,
         weight: torch.Tensor | None = None,
+        anchor: torch.Tensor | None = None,
+        anchor_weight: float = 0.0,
     ) -> None:
         """Run ``steps`` Adam steps on minibatches drawn uniformly with replacement.
 
@@ -115,6 +122,11 @@ class Trainer:
             Draws the minibatch indices, so a seeded policy trains reproducibly.
         weight
             Per-row loss weights, or None for all ones.
+        anchor, anchor_weight
+            ``theta_0`` and ``mu`` of a proximal term ``(mu / 2) |theta - theta_0|^2``: each
+            step adds ``mu (theta - theta_0)`` to the gradient before the Adam update, besides
+            the L2's ``lambda theta``. None or ``mu = 0``: no such term. ``anchor`` is a flat
+            weight vector like ``net.theta`` and is only read.
         """
         if steps <= 0:
             return
@@ -123,6 +135,8 @@ class Trainer:
         weight_decay = (
             self.weight_decay + self.prior / len(rows) if self.prior else self.weight_decay
         )
+        # the proximal pull mu (theta - theta_0), as mu theta - (mu theta_0), the latter once
+        scaled_anchor = anchor * anchor_weight if anchor is not None and anchor_weight else None
 
         d, h = net.n_features, net.hidden
         theta = net.theta
@@ -158,6 +172,8 @@ class Trainer:
             torch.mul(delta[:, None], w2, out=delta_hidden).mul_(pre > 0)
             torch.mm(xb.t(), delta_hidden, out=grad_W1)
             torch.sum(delta_hidden, 0, out=grad_b1)
+            if scaled_anchor is not None:  # g <- g + mu (theta - theta_0), either update below
+                grad.add_(theta, alpha=anchor_weight).sub_(scaled_anchor)
             # Adam: m <- b1 m + (1-b1) g; v <- b2 v + (1-b2) g^2;
             #       theta <- theta - lr / (1-b1^t) * m / (sqrt(v / (1-b2^t)) + eps)
             step_count += 1

@@ -353,3 +353,64 @@ def test_l2_candidates_and_their_scores_survive_a_checkpoint():
 def test_l2_candidates_refuses_what_it_cannot_mean(params):
     with pytest.raises(ValueError):
         PLOT(2, **params)
+
+
+# -- round 5: the clone anchored to its base model --------------------------------------------
+
+
+def test_trainer_anchor_adds_the_proximal_pull_to_the_gradient():
+    """``anchor=theta_0, anchor_weight=mu`` adds ``mu (theta - theta_0)``: anchored at zero it is
+    an L2 of ``mu`` (up to rounding: the fused kernel adds the L2 itself); anchored at the start
+    weights it holds the fit near them; without it the fit is the plain one, bit for bit."""
+    rng = np.random.default_rng(0)
+    X = torch.from_numpy(rng.standard_normal((80, 2)).astype(np.float32))
+    y = (X[:, 0] > 0).float()
+    start = MLP(2, 8, np.random.default_rng(1))
+
+    def fit(trainer: Trainer, **anchor) -> torch.Tensor:
+        net = start.clone()
+        trainer.fit(net, X, y, np.arange(80), 40, np.random.default_rng(2), **anchor)
+        return net.theta
+
+    plain = fit(Trainer(lr=0.05))
+    zero = fit(Trainer(lr=0.05), anchor=torch.zeros_like(plain), anchor_weight=0.3)
+    assert torch.allclose(zero, fit(Trainer(lr=0.05, weight_decay=0.3)), atol=1e-5)
+    assert not torch.allclose(zero, plain, atol=1e-2)
+    assert torch.equal(fit(Trainer(lr=0.05), anchor=start.theta, anchor_weight=0.0), plain)
+    held = fit(Trainer(lr=0.05), anchor=start.theta, anchor_weight=100.0)
+    assert float((held - start.theta).abs().max()) < 0.05 < float((plain - start.theta).abs().max())
+
+
+def test_clone_anchor_pulls_the_clone_toward_its_base_model():
+    """``clone_anchor=mu``: the clone is trained exactly as a replay with the base weights as the
+    anchor; a huge pull keeps its logits at the base's, where no anchor lets them move."""
+    policy, pseudo_X = _labelled_plot(clone_anchor=0.5)
+    reference = copy.deepcopy(policy)
+    clone = policy._optimistic_clone(pseudo_X)
+    buffer = reference._buffer
+    expected = reference._model.clone()
+    reference._trainer.fit(
+        expected,
+        torch.cat([buffer.labelled_X, pseudo_X]),
+        torch.cat([buffer.labelled_y, torch.ones(2)]),
+        np.arange(buffer.n + 2),
+        reference.clone_steps,
+        reference._rng,
+        anchor=reference._model.theta,
+        anchor_weight=0.5,
+    )
+    assert torch.equal(clone.theta, expected.theta)
+
+    moved = {}
+    for anchor in (None, 100.0):
+        policy, pseudo_X = _labelled_plot(clone_anchor=anchor)
+        X = torch.cat([policy._buffer.labelled_X, pseudo_X])
+        clone = policy._optimistic_clone(pseudo_X)
+        moved[anchor] = float((clone.logits(X) - policy._model.logits(X)).abs().max())
+    assert moved[100.0] < 0.1 and moved[None] > 0.5
+
+
+@pytest.mark.parametrize("anchor", [0.0, -1.0, float("inf"), float("nan")])
+def test_clone_anchor_refuses_what_it_cannot_mean(anchor):
+    with pytest.raises(ValueError):
+        PLOT(2, clone_anchor=anchor)
