@@ -265,28 +265,17 @@ class DecisionEngine:
         1. find the policies the items' decisions belong to, and hold their locks;
         2. classify and store in one transaction (:meth:`Store.record_outcomes`, which refuses
            unknown ids and conflicts: nothing stored);
-        3. only then teach each policy its new outcomes, if this process's copy of it is up to
-           date. A copy that another process has moved on is left behind: only a decide needs
-           the model, and this process's next one catches up, these outcomes included, in
-           their feedback groups, as a restart would. (Catching up here would load the other
-           process's checkpoint to learn a few outcomes: most of the cost of a feedback that
-           lands on another process than the policy's last decide.)
+        3. only then teach each policy its new outcomes.
         """
         _check_size("outcomes", len(items), self.max_outcomes)
         scope = self.record(policy_name).id if policy_name is not None else None
         owners = self.store.decision_policies([item.decision_id for item in items])
         involved = sorted({pid for pid in owners.values() if scope is None or pid == scope})
-        names = [self.live.name_of(pid) for pid in involved]
-        with self.live.hold_many(names, catch_up=False) as lives:
+        with self.live.hold_many([self.live.name_of(pid) for pid in involved]) as lives:
             by_id = {live.record.id: live for live in lives}
             widths = {pid: live.record.n_features for pid, live in by_id.items()}
-            moved_on = {pid: self.live.moved_on(live) for pid, live in by_id.items()}
             try:
-                # the fence: the last outcome id as this copy has it, or as stored under the lock
-                reached = {
-                    pid: (moved_on[pid] or live.reached).last_outcome_id
-                    for pid, live in by_id.items()
-                }
+                reached = {pid: live.reached.last_outcome_id for pid, live in by_id.items()}
                 recorded = self.store.record_outcomes(items, widths, scope, expected=reached)
             except ServiceError:  # refused whole: nothing was stored
                 raise
@@ -297,11 +286,10 @@ class DecisionEngine:
             with self.live.evicting_on_failure(*lives):
                 for policy_id, (X, y) in recorded.learnt.items():
                     live = by_id[policy_id]
-                    if moved_on[policy_id] is None:
-                        live.policy.learn(X, y)
-                        live.reached = replace(
-                            live.reached, last_outcome_id=recorded.last_outcome_ids[policy_id]
-                        )
+                    live.policy.learn(X, y)
+                    live.reached = replace(
+                        live.reached, last_outcome_id=recorded.last_outcome_ids[policy_id]
+                    )
                     if self.metrics:
                         self.metrics.observe_outcomes(
                             live.record.name, OutcomeSource.CLIENT, len(y)

@@ -13,8 +13,7 @@ decided meanwhile, the live policy takes that checkpoint (``load_state_dict``), 
 covers into its buffer (``restore_labelled``) and learns the later ones; if another process only
 stored outcomes, it learns them. Either way it reaches exactly the state of one process that saw
 every request (the same steps as a restart, from where it stood), so decisions do not depend on
-which process answers. A feedback is the exception: it stores outcomes without catching up a
-copy that is behind (:meth:`LivePolicies.moved_on`), which its next decide does.
+which process answers.
 
 The locks:
 
@@ -202,10 +201,9 @@ class LivePolicies:
             yield live
 
     @contextmanager
-    def hold_many(self, names: Sequence[str], catch_up: bool = True) -> Iterator[list[LivePolicy]]:
-        """Several policies, their locks (in-process, then in the database) taken in the given
-        (policy-id) order and held for the block; each brought up to date with the database
-        first, unless ``catch_up`` is False (then see :meth:`moved_on`)."""
+    def hold_many(self, names: Sequence[str]) -> Iterator[list[LivePolicy]]:
+        """Several policies, each up to date with the database, their locks (in-process, then
+        in the database) taken in the given (policy-id) order and held for the block."""
         while True:
             held: list[LivePolicy] = []
             try:
@@ -223,20 +221,13 @@ class LivePolicies:
                 live.lock.release()
         try:
             with self.store.holding([live.record.id for live in held]):
-                if catch_up:
-                    with self.evicting_on_failure(*held):
-                        for live in held:
-                            self._catch_up(live)
+                with self.evicting_on_failure(*held):
+                    for live in held:
+                        self._catch_up(live)
                 yield held
         finally:
             for live in reversed(held):
                 live.lock.release()
-
-    def moved_on(self, live: LivePolicy) -> SyncPoint | None:
-        """What is stored for ``live``'s policy if another process has moved it on since this
-        copy's last request (its locks held), else None: the copy is up to date."""
-        stored = self.store.sync_point(live.record.id)
-        return None if stored == live.reached else stored
 
     def _catch_up(self, live: LivePolicy) -> None:
         """Bring ``live`` up to what is stored, if another process moved it on (its database

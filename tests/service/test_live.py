@@ -289,32 +289,3 @@ def test_feedback_and_imports_are_fenced_too(store):
     assert engine.stats(1).outcomes == 1 and engine.stats(1).history == 0
     store.record_outcomes([second], {1: 3}, expected={1: last})
     assert engine.stats(1).outcomes == 2
-
-
-def test_a_feedback_on_a_copy_left_behind_stores_without_catching_up(tmp_path):
-    """A feedback that lands on a process whose copy another process has moved on stores the
-    outcomes and leaves the copy behind (no checkpoint loaded for a few outcomes); that
-    process's next decide catches up, these outcomes included, and decides as one process."""
-    a, b = _two_processes(tmp_path / "lazy.db")
-    one, _ = _two_processes(tmp_path / "one.db")
-    rng = np.random.default_rng(5)
-    batches = [rng.standard_normal((6, 3)).tolist() for _ in range(2)]
-    for engine in (a, one):
-        engine.create_policy(PolicySpec("p", "plot", dict(SMALL), features=3))
-    b.live.get("p")  # loaded before a's decide: behind from then on
-    first = a.decide("p", batches[0])  # the cold start: every applicant accepted
-    expected_first = one.decide("p", batches[0])
-    repaid = [i % 2 == 1 for i in range(len(first))]
-    outcomes = [OutcomeItem(r.decision_id, y) for r, y in zip(first, repaid, strict=True)]
-    b.feedback(outcomes)
-    one.feedback(
-        [OutcomeItem(r.decision_id, y) for r, y in zip(expected_first, repaid, strict=True)]
-    )
-    behind = b.live.get("p")
-    assert behind.reached != b.store.sync_point(1)  # stored, not caught up
-    assert behind.policy.model_version == 0 and b.stats(1).outcomes == len(outcomes)
-    second, expected = b.decide("p", batches[1]), one.decide("p", batches[1])
-    assert [(r.accept, r.p_base, r.model_version) for r in second] == [
-        (r.accept, r.p_base, r.model_version) for r in expected
-    ]
-    assert b.live.get("p").reached == b.store.sync_point(1)
