@@ -232,9 +232,14 @@ class Store:
     def _database_now(self) -> datetime:
         """The database server's current time, aware UTC (``clock_timestamp()``: the time of
         the call, not of the transaction's start)."""
-        with self.engine.connect() as connection:
-            stamp = connection.exec_driver_sql("SELECT clock_timestamp()").scalar_one()
-        return stamp.astimezone(UTC)
+        with self._read() as session:
+            return self._now_in(session)
+
+    def _now_in(self, session: Session) -> datetime:
+        """:attr:`now`, read in the caller's transaction."""
+        if self.engine.dialect.name == "sqlite":
+            return utcnow()
+        return cast(datetime, session.scalar(text("SELECT clock_timestamp()"))).astimezone(UTC)
 
     # -- serialisation across processes ----------------------------------------------------------
     def holding(self, policy_ids: Sequence[int]) -> AbstractContextManager[None]:
@@ -626,8 +631,9 @@ class Store:
         ``n_features`` gives the width of each policy whose decisions may take outcomes (the
         policies the engine holds); a new outcome of any other policy is a bug of the caller.
         """
-        now = now or self.now()
         with self._write.begin() as session:
+            # the stamp read in this transaction: no connection of its own for a feedback
+            now = now or self._now_in(session)
             known: dict[str, StoredDecision] = {}
             unique = list(dict.fromkeys(item.decision_id for item in items))
             for chunk in _chunks(unique):

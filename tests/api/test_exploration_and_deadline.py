@@ -112,8 +112,10 @@ def test_deadlines_and_stamps_use_the_databases_clock(postgres_url, monkeypatch)
         second = decide(client, [[1.0, 1.0, 1.0]], "d")
         stats = client.get("/v1/policies/d").json()["stats"]
         stamped = client.get(f"/v1/decisions/{second[0]['decision_id']}").json()["created_at"]
+        feedback(client, [(first[0]["decision_id"], True)])
+        received = client.get(f"/v1/decisions/{first[0]['decision_id']}").json()["outcome"]
     assert second[0]["model_version"] == 0  # nothing resolved, nothing learnt
     assert stats["outcomes"] == 0 and stats["pending"] == 2 + int(second[0]["accept"])
     assert all(d["accept"] for d in first)
-    lag = datetime.fromisoformat(stamped) - datetime.now(UTC)
-    assert abs(lag) < timedelta(minutes=5)
+    for stamp in (stamped, received["received_at"]):  # a decide's and a feedback's
+        assert abs(datetime.fromisoformat(stamp) - datetime.now(UTC)) < timedelta(minutes=5)
