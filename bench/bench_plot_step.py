@@ -112,15 +112,16 @@ def main() -> None:
     )
     print("| trainer | labelled rows | median ms / PLOT batch | p90 ms | clone trained |")
     print("|---|---|---|---|---|")
-    fused = trainer_module._fused_adam
+    fused = dict(trainer_module._FUSED)
+    unfused = dict.fromkeys(fused)
     variants = [
         ("hand-written gradients + fused Adam (the project's)", fused, False, PaperPLOT),
-        ("hand-written gradients + in-place Adam ops", None, False, PaperPLOT),
+        ("hand-written gradients + in-place Adam ops", unfused, False, PaperPLOT),
         ("plain torch: autograd + torch.optim.Adam", fused, True, PaperPLOT),
         ("the project's, PLOT's default (100 clone steps, margin 6)", fused, False, PLOT),
     ]
-    for name, adam_kernel, plain, policy_class in variants:
-        trainer_module._fused_adam = adam_kernel
+    for name, adam_kernels, plain, policy_class in variants:
+        trainer_module._FUSED.update(adam_kernels)
         for n_labelled in (1_000, 10_000, 60_000):
             # epsilon = 1: the clone is trained every batch (the worst case, and the timed one)
             policy = policy_class(X.shape[1], epsilon=1.0, seed=0)
@@ -137,7 +138,7 @@ def main() -> None:
                 f"| {np.percentile(times, 90):.1f} | {trained} |",
                 flush=True,
             )
-    trainer_module._fused_adam = fused
+    trainer_module._FUSED.update(fused)
     if args.regret:
         regret_check()
 

@@ -26,6 +26,7 @@ from service.policies import POLICIES, Policy, hyper_parameter_names, make_polic
 from service.policies.neural_linucb import NeuralLinUCB
 from service.policies.neuralucb import NeuralUCB
 from service.policies.plot import PLOT
+from service.policies.trainer import OPTIMIZERS
 
 PARAMS_LOC: Loc = ("body", "params")
 
@@ -108,6 +109,7 @@ PARAM_CHOICES: dict[str, tuple[str, ...]] = {
     "schedule": ("linear", "exponential"),
     "coin": ("constant", "decay", "gap"),
     "l2_score": ("log_loss", "reward"),
+    "optimizer": OPTIMIZERS,
 }
 
 # The training cost model, fitted to Trainer.fit on the development machine (2 shared cores, one

@@ -147,8 +147,11 @@ class Policy(ABC):
     seed
         Seeds the policy's private generator: initial weights, minibatches, coins.
     weight_decay
-        L2 penalty of the network's training (0: none, the authors' setting); see
+        Weight decay of the network's training (0: none, the authors' setting); see
         :class:`~service.policies.trainer.Trainer`.
+    optimizer
+        ``"adam"`` (the authors'), the decay an L2 penalty in Adam's gradient, or ``"adamw"``,
+        decoupled weight decay; see :class:`~service.policies.trainer.Trainer`.
     """
 
     def __init__(
@@ -160,6 +163,7 @@ class Policy(ABC):
         batch_size: int = 32,
         seed: int = 0,
         weight_decay: float = 0.0,
+        optimizer: str = "adam",
     ):
         if not (math.isfinite(weight_decay) and weight_decay >= 0):
             raise ValueError(f"weight_decay must be a finite number >= 0, got {weight_decay}")
@@ -170,13 +174,25 @@ class Policy(ABC):
         self.batch_size = batch_size
         self.seed = seed
         self.weight_decay = weight_decay
+        self.optimizer = optimizer
         self._rng = np.random.default_rng(seed)
         self._model = MLP(n_features, hidden, self._rng)
-        self._trainer = Trainer(lr=lr, batch_size=batch_size, weight_decay=weight_decay)
+        self._trainer = self._trainer_with(weight_decay)
         self._buffer = LabelledBuffer(n_features)
         self._version = 0
         self._n_batches = 0
         self._n_decided = 0
+
+    def _trainer_with(self, weight_decay: float, prior: float = 0.0) -> Trainer:
+        """A trainer with this policy's learning rate, minibatch and optimizer, and this
+        decay (and prior)."""
+        return Trainer(
+            lr=self.lr,
+            batch_size=self.batch_size,
+            weight_decay=weight_decay,
+            prior=prior,
+            optimizer=self.optimizer,
+        )
 
     # -- the interface -----------------------------------------------------------------------
     def decide(self, X: np.ndarray | torch.Tensor) -> Decisions:

@@ -31,7 +31,7 @@ class EpsilonGreedy(Policy):
         Batches over which it decays.
     schedule
         ``"linear"`` or ``"exponential"``.
-    hidden, lr, steps, batch_size, seed, weight_decay
+    hidden, lr, steps, batch_size, seed, weight_decay, optimizer
         The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
@@ -54,12 +54,13 @@ class EpsilonGreedy(Policy):
         batch_size: int = 32,
         seed: int = 0,
         weight_decay: float = 0.0,
+        optimizer: str = "adam",
     ):
         if schedule not in ("linear", "exponential"):
             raise ValueError(f"schedule must be 'linear' or 'exponential', got {schedule!r}")
         if not (0 < epsilon_end <= 1 and 0 < epsilon_start <= 1):
             raise ValueError("need epsilon_start and epsilon_end in (0, 1]")
-        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
+        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.epsilon_start = epsilon_start
         self.epsilon_end = epsilon_end
         self.horizon = horizon

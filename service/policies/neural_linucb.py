@@ -24,7 +24,7 @@ class NeuralLinUCB(Policy):
         Exploration scale; the paper's grid is {0.1, 1, 4, 10}.
     lam
         Ridge term of ``A``.
-    hidden, lr, steps, batch_size, seed, weight_decay
+    hidden, lr, steps, batch_size, seed, weight_decay, optimizer
         The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
@@ -48,8 +48,9 @@ class NeuralLinUCB(Policy):
         batch_size: int = 32,
         seed: int = 0,
         weight_decay: float = 0.0,
+        optimizer: str = "adam",
     ):
-        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
+        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.alpha = alpha
         self.lam = lam
         self._design = lam * torch.eye(hidden + 1, dtype=torch.float64)

@@ -30,7 +30,7 @@ class NeuralUCB(Policy):
         Exploration scale.
     lam
         Ridge term of ``Z``.
-    hidden, lr, steps, batch_size, seed, weight_decay
+    hidden, lr, steps, batch_size, seed, weight_decay, optimizer
         The base network and its training, as in :class:`~service.policies.base.Policy`.
 
     Examples
@@ -55,8 +55,9 @@ class NeuralUCB(Policy):
         batch_size: int = 32,
         seed: int = 0,
         weight_decay: float = 0.0,
+        optimizer: str = "adam",
     ):
-        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
+        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.nu = nu
         self.lam = lam
         self._z_diag = torch.full_like(self._model.theta, lam)

@@ -10,7 +10,6 @@ import torch
 
 from service.policies.base import Decisions, Policy
 from service.policies.network import MLP
-from service.policies.trainer import Trainer
 
 
 class PLOT(Policy):
@@ -133,9 +132,12 @@ class PLOT(Policy):
         ``"reward"``, the negated reward the candidate's own decision would have earned,
         ``-1[f_{theta_k}(x) >= 0] (2 y - 1)`` (lend: +1 repaid, -1 default; reject: 0), which
         scores only the side of the boundary, what the lender is paid for.
-    hidden, lr, steps, batch_size, seed, weight_decay
+    hidden, lr, steps, batch_size, seed, weight_decay, optimizer
         The base network and its training, as in :class:`~service.policies.base.Policy`;
-        ``weight_decay`` defaults to 1e-4 here (0 for the other policies).
+        ``weight_decay`` defaults to 1e-4 here (0 for the other policies). The clone trains
+        with the same ``optimizer``. ``optimizer="adamw"`` (decoupled weight decay) was
+        screened in round 6 (docs/RESULTS.md): at ``weight_decay`` 0.01-0.1 it lifted MNIST
+        past NeuralUCB's reward but cost Adult or Bank, so it is not the default.
 
     Notes
     -----
@@ -191,6 +193,7 @@ class PLOT(Policy):
         batch_size: int = 32,
         seed: int = 0,
         weight_decay: float = 1e-4,
+        optimizer: str = "adam",
     ):
         if decide_with not in ("clone", "selected"):
             raise ValueError(f"decide_with must be 'clone' or 'selected', got {decide_with!r}")
@@ -231,7 +234,7 @@ class PLOT(Policy):
                 f"l2_candidates={l2_candidates} puts the ladder's top L2 "
                 f"{weight_decay * 10 ** (l2_candidates - 2):g} above 10"
             )
-        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay)
+        super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.epsilon = epsilon
         self.weight = weight
         self.radius = radius
@@ -253,14 +256,12 @@ class PLOT(Policy):
         self._z_diag = torch.ones_like(self._model.theta) if nu is not None else None
         self._optimistic_model = self._model
         if prior:  # the base model's fits are MAP estimates under the prior
-            self._trainer = Trainer(
-                lr=lr, batch_size=batch_size, weight_decay=weight_decay, prior=prior
-            )
+            self._trainer = self._trainer_with(weight_decay, prior)
         # the clone's own L2, so that one pseudo point cannot simply be memorised
         self._clone_trainer = (
             self._trainer
             if clone_weight_decay is None
-            else Trainer(lr=lr, batch_size=batch_size, weight_decay=clone_weight_decay, prior=prior)
+            else self._trainer_with(clone_weight_decay, prior)
         )
         # prequential selection of the base model's L2 (l2_candidates > 1): the candidates, from
         # the same initial weights, their trainers, and each one's cumulative out-of-sample
@@ -269,9 +270,7 @@ class PLOT(Policy):
         self._candidate_trainers = [self._trainer]
         for l2 in self.l2_ladder()[1:]:
             self._candidates.append(self._model.clone())
-            self._candidate_trainers.append(
-                Trainer(lr=lr, batch_size=batch_size, weight_decay=l2, prior=prior)
-            )
+            self._candidate_trainers.append(self._trainer_with(l2, prior))
         self._l2_loss = torch.zeros(l2_candidates, dtype=torch.float64)
         self._selected = 0
 

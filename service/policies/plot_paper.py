@@ -60,4 +60,5 @@ class PaperPLOT(PLOT):
             batch_size=batch_size,
             seed=seed,
             weight_decay=weight_decay,
+            optimizer="adam",
         )

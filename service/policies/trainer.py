@@ -25,9 +25,14 @@ import torch
 
 from service.policies.network import MLP
 
-# torch.optim.Adam(fused=True) calls this kernel; it is there on the pinned torch (2.13), and the
-# plain in-place update below is the same arithmetic for a torch that lacks it.
-_fused_adam = getattr(torch, "_fused_adam_", None)
+# torch.optim.Adam(fused=True) and AdamW(fused=True) call these kernels; they are there on the
+# pinned torch (2.13), and the plain in-place update below is the same arithmetic for a torch that
+# lacks them.
+_FUSED = {
+    "adam": getattr(torch, "_fused_adam_", None),
+    "adamw": getattr(torch, "_fused_adamw_", None),
+}
+OPTIMIZERS = tuple(_FUSED)
 _DRAW_CHUNK = 256  # steps of minibatch indices drawn per generator call
 
 
@@ -43,9 +48,19 @@ class Trainer:
     betas, eps
         Adam's moment decay rates and denominator guard (PyTorch's defaults).
     weight_decay
-        L2 penalty ``lambda`` added to the gradient, ``g <- g + lambda theta``, as
-        ``torch.optim.Adam(weight_decay=...)`` does (0: none, the authors' setting). It keeps the
-        network's logits from running off to +-infinity on data it can memorise.
+        ``lambda``, the weight decay (0: none, the authors' setting). It keeps the network's
+        logits from running off to +-infinity on data it can memorise. How it acts depends on
+        ``optimizer``.
+    optimizer
+        ``"adam"``: the decay is an L2 penalty added to the gradient, ``g <- g + lambda theta``,
+        before Adam's moments, as ``torch.optim.Adam(weight_decay=...)`` does. Adam then divides
+        it by each weight's own gradient scale, so a weight the data barely move (a rare
+        one-hot column, a faint pixel) is pulled to zero at the full step ``lr``, whatever the
+        weight's use. ``"adamw"``: decoupled weight decay (Loshchilov and Hutter, 2019), as
+        ``torch.optim.AdamW`` does: every step first shrinks every weight by the same factor,
+        ``theta <- (1 - lr lambda) theta``, then takes Adam's step on the loss alone, so the
+        pull is proportional to the weight and the same for every weight. Needs
+        ``lr (lambda + prior) <= 1``, or a step would flip the weights' signs.
     prior
         ``lambda`` of a fixed Gaussian prior ``theta ~ N(0, I / lambda)`` (0: none). The MAP
         objective ``sum_i w_i BCE_i + (lambda / 2) |theta|^2``, divided by the ``n`` rows of a
@@ -84,13 +99,22 @@ class Trainer:
         eps: float = 1e-8,
         weight_decay: float = 0.0,
         prior: float = 0.0,
+        optimizer: str = "adam",
     ):
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer must be one of {list(OPTIMIZERS)}, got {optimizer!r}")
+        if optimizer == "adamw" and lr * (weight_decay + prior) > 1:
+            raise ValueError(
+                f"with optimizer 'adamw', lr x (weight_decay + prior) must be <= 1, got "
+                f"{lr} x {weight_decay + prior:g}: a step would shrink the weights past zero"
+            )
         self.lr = lr
         self.batch_size = batch_size
         self.betas = betas
         self.eps = eps
         self.weight_decay = weight_decay
         self.prior = prior
+        self.optimizer = optimizer
 
     @torch.no_grad()
     def fit(
@@ -137,6 +161,7 @@ class Trainer:
         )
         # the proximal pull mu (theta - theta_0), as mu theta - (mu theta_0), the latter once
         scaled_anchor = anchor * anchor_weight if anchor is not None and anchor_weight else None
+        fused, decoupled = _FUSED[self.optimizer], self.optimizer == "adamw"
 
         d, h = net.n_features, net.hidden
         theta = net.theta
@@ -176,9 +201,10 @@ class Trainer:
                 grad.add_(theta, alpha=anchor_weight).sub_(scaled_anchor)
             # Adam: m <- b1 m + (1-b1) g; v <- b2 v + (1-b2) g^2;
             #       theta <- theta - lr / (1-b1^t) * m / (sqrt(v / (1-b2^t)) + eps)
+            # (AdamW first theta <- (1 - lr lambda) theta; Adam adds lambda theta to g)
             step_count += 1
-            if _fused_adam is not None:
-                _fused_adam(
+            if fused is not None:
+                fused(
                     [theta],
                     [grad],
                     [exp_avg],
@@ -195,7 +221,9 @@ class Trainer:
                 )
             else:
                 t = step + 1
-                if weight_decay:
+                if weight_decay and decoupled:
+                    theta.mul_(1 - self.lr * weight_decay)
+                elif weight_decay:
                     grad.add_(theta, alpha=weight_decay)
                 exp_avg.lerp_(grad, 1 - beta1)
                 exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)

@@ -110,6 +110,7 @@ BROKEN = [
     ("egreedy", {"horizon": 10**30}, "horizon"),
     ("egreedy", {"schedule": "cubic"}, "schedule"),
     ("plot", {"decide_with": "nobody"}, "decide_with"),
+    ("greedy", {"optimizer": "sgd"}, "optimizer"),
     ("plot", {"seed": -1}, "seed"),
     ("plot", {"seed": 2**64}, "seed"),
 ]
@@ -122,6 +123,17 @@ def test_a_parameter_that_would_break_decide_is_refused_naming_it(client, algori
     assert response.status_code == 422, response.text
     assert _locs(response)[0] == ("body", "params", name)
     assert client.get("/v1/policies/h").status_code == 404
+
+
+def test_a_decoupled_decay_that_would_flip_the_weights_is_refused(client):
+    # AdamW shrinks by (1 - lr lambda) each step: past 1 the weights change sign and blow up
+    response = _create(client, "plot", {"optimizer": "adamw", "lr": 0.5, "weight_decay": 3.0})
+    assert response.status_code == 422, response.text
+    assert _locs(response) == [("body", "params")]
+    assert "adamw" in response.json()["detail"][0]["msg"]
+    assert client.get("/v1/policies/h").status_code == 404
+    good = {"optimizer": "adamw", "lr": 0.5, "weight_decay": 2.0}
+    assert _create(client, "plot", good).status_code == 201
 
 
 def _extremes(domain: Interval) -> list[float]:

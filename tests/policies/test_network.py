@@ -26,11 +26,19 @@ def flat(twin: torch.nn.Sequential) -> torch.Tensor:
     return torch.cat([W1.T.flatten(), b1, W2.flatten(), b2])
 
 
+TORCH_OPTIMIZERS = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW}
+
+
 @pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("weighted", [False, True])
-def test_training_matches_autograd_and_torch_adam(weighted: bool, fused: bool, monkeypatch) -> None:
+@pytest.mark.parametrize(
+    ("optimizer", "weight_decay"), [("adam", 0.0), ("adam", 0.3), ("adamw", 3.0)]
+)
+def test_training_matches_autograd_and_torch_adam(
+    weighted: bool, fused: bool, optimizer: str, weight_decay: float, monkeypatch
+) -> None:
     if not fused:  # the plain in-place Adam, used where torch lacks the fused kernel
-        monkeypatch.setattr(trainer, "_fused_adam", None)
+        monkeypatch.setitem(trainer._FUSED, optimizer, None)
     rng = np.random.default_rng(0)
     n, d, steps = 200, 7, 25
     X = torch.from_numpy(rng.standard_normal((n, d)).astype(np.float32))
@@ -42,18 +50,22 @@ def test_training_matches_autograd_and_torch_adam(weighted: bool, fused: bool, m
 
     # the same minibatches for both: replay the trainer's draws from a copy of its generator
     draws = np.random.default_rng(1).integers(0, n, size=(steps, 32))
-    Trainer(lr=0.01).fit(net, X, y, np.arange(n), steps, np.random.default_rng(1), weight=weight)
+    Trainer(lr=0.01, weight_decay=weight_decay, optimizer=optimizer).fit(
+        net, X, y, np.arange(n), steps, np.random.default_rng(1), weight=weight
+    )
 
-    optimizer = torch.optim.Adam(twin.parameters(), lr=0.01)
+    torch_optimizer = TORCH_OPTIMIZERS[optimizer](
+        twin.parameters(), lr=0.01, weight_decay=weight_decay
+    )
     for idx in draws:
         idx = torch.from_numpy(idx)
         losses = torch.nn.functional.binary_cross_entropy_with_logits(
             twin(X[idx]).squeeze(1), y[idx], reduction="none"
         )
         loss = (losses * (weight[idx] if weighted else 1)).mean()
-        optimizer.zero_grad()
+        torch_optimizer.zero_grad()
         loss.backward()
-        optimizer.step()
+        torch_optimizer.step()
 
     assert not torch.allclose(net.theta, initial, atol=1e-3)  # it trained
     torch.testing.assert_close(net.theta, flat(twin), rtol=1e-4, atol=1e-5)

@@ -13,7 +13,7 @@ from policy_helpers import SMALL
 
 from service.policies import PLOT, make_policy
 from service.policies.network import MLP
-from service.policies.trainer import Trainer
+from service.policies.trainer import OPTIMIZERS, Trainer
 
 
 def _labelled_plot(**params) -> tuple[PLOT, torch.Tensor]:
@@ -147,6 +147,36 @@ def test_trainer_prior_is_an_l2_of_lambda_over_the_rows_trained_on():
         fitted[name] = net.theta
     assert torch.equal(fitted["prior"], fitted["l2"])
     assert not torch.equal(fitted["prior"], fitted["constant"])
+
+
+def test_plot_optimizer_reaches_the_base_model_and_the_clone():
+    """``optimizer="adamw"`` is the base model's fit and the clone's, bit for bit as a decoupled
+    trainer fits them, and not what Adam's L2 fits."""
+    policy, pseudo_X = _labelled_plot(optimizer="adamw", weight_decay=0.5, epsilon=0.0)
+    X, y = policy._buffer.labelled_X, policy._buffer.labelled_y
+    decoupled, coupled = (
+        Trainer(lr=policy.lr, weight_decay=0.5, optimizer=o) for o in OPTIMIZERS[::-1]
+    )
+    assert decoupled.optimizer == "adamw"
+    references = [copy.deepcopy(policy) for _ in range(2)]
+    policy.decide(X)  # epsilon 0: no pseudo point, so only the base model is fitted
+    for trainer, reference in zip((decoupled, coupled), references, strict=True):
+        trainer.fit(reference._model, X, y, np.arange(60), policy.steps, reference._rng)
+    assert torch.equal(policy._model.theta, references[0]._model.theta)
+    assert not torch.equal(policy._model.theta, references[1]._model.theta)
+
+    reference = copy.deepcopy(policy)
+    clone = policy._optimistic_clone(pseudo_X)
+    expected = reference._model.clone()
+    decoupled.fit(
+        expected,
+        torch.cat([X, pseudo_X]),
+        torch.cat([y, torch.ones(2)]),
+        np.arange(62),
+        reference.clone_steps,
+        reference._rng,
+    )
+    assert torch.equal(clone.theta, expected.theta)
 
 
 def test_plot_prior_reaches_the_base_model_and_the_clone():
