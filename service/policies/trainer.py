@@ -33,6 +33,7 @@ _FUSED = {
     "adamw": getattr(torch, "_fused_adamw_", None),
 }
 OPTIMIZERS = tuple(_FUSED)
+_NEGLIGIBLE = 1e-30  # a weight below this is 0 for AdamW's decay (see Trainer.fit)
 _DRAW_CHUNK = 256  # steps of minibatch indices drawn per generator call
 
 
@@ -165,6 +166,13 @@ class Trainer:
 
         d, h = net.n_features, net.hidden
         theta = net.theta
+        if decoupled and weight_decay:
+            # A weight the data never move (an input that is always 0) only shrinks, by
+            # (1 - lr lambda) a step, into float32's subnormal range, where x86 arithmetic is
+            # about a hundred times slower: the fit of MNIST's blank pixels slowed down several
+            # fold. Below 1e-30 a weight moves no logit, so it is set to exactly 0, where the
+            # shrink keeps it (once a call: one call cannot shrink 1e-30 to 1e-38).
+            theta.masked_fill_(theta.abs() < _NEGLIGIBLE, 0.0)
         W1, b1, w2, b2 = net.W1, net.b1, net.w2, net.b2
         grad = torch.zeros_like(theta)
         grad_W1, grad_b1 = grad[: d * h].view(d, h), grad[d * h : d * h + h]

@@ -95,3 +95,19 @@ def test_gradient_features_match_autograd() -> None:
 def flat_grad(twin: torch.nn.Sequential) -> torch.Tensor:
     W1, b1, W2, b2 = (p.grad for p in twin.parameters())
     return torch.cat([W1.T.flatten(), b1, W2.flatten(), b2])
+
+
+def test_adamw_sets_negligible_weights_to_zero_before_they_turn_subnormal() -> None:
+    """A weight no gradient reaches only shrinks under decoupled decay; left alone it enters
+    float32's subnormal range (slow arithmetic). The trainer zeroes it first, once a call."""
+    rng = np.random.default_rng(0)
+    X = torch.from_numpy(rng.standard_normal((64, 3)).astype(np.float32))
+    X[:, 2] = 0  # the weights from input 2 get no gradient
+    y = (X[:, 0] > 0).float()
+    net = MLP(3, 4, rng)
+    net.W1[2] = 1.3e-38  # just above the subnormal range: 100 steps of x0.9 would cross it
+    Trainer(lr=0.1, weight_decay=1.0, optimizer="adamw").fit(
+        net, X, y, np.arange(64), 100, np.random.default_rng(1)
+    )
+    assert torch.equal(net.W1[2], torch.zeros(4))
+    assert (net.W1[:2].abs() > 1e-30).all()  # the weights the data move are left alone
