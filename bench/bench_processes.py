@@ -4,18 +4,23 @@
     # = python tests/pg_cluster.py -- python bench/bench_processes.py --db {url}
 
 For 1, 2 and 4 processes: 4 PLOT policies (the default configuration, 20 features), 8 clients
-that each send a decide of 32 applicants to a random process (as a load balancer would), then
-the accepted outcomes to another random one, for ``--seconds``, in ``--repeats`` rounds over the
-process counts in turn. Printed: decides per second (the median round, and the range over
-rounds), the speed-up over 1 process, HTTP p50/p99 of a decide, and the policy step alone (in
-process, the same policy and data size) for comparison. Also on a SQLite file, where the
-processes share the same protocol (flock files) but SQLite has one writer at a time.
+that each send a decide of 32 applicants, then its accepted outcomes, for ``--seconds``, in
+``--repeats`` rounds over the process counts in turn. ``--routing`` says where a request goes:
+``random``, a random process for each request (a load balancer that knows nothing of policies;
+the outcomes to ``/v1/feedback``), or ``policy``, every request of a policy to the same process
+(one that routes by the path ``/v1/policies/{name}/...``, the outcomes to that policy's
+``/feedback``: no process then has to catch up on another's decides). Printed: decides per
+second (the median round, and the range over rounds), the speed-up over 1 process, HTTP p50/p99
+of a decide, and the policy step alone (in process, the same policy and data size) for
+comparison. Also on a SQLite file, where the processes share the same protocol (flock files)
+but SQLite has one writer at a time.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import os
 import statistics
 import tempfile
@@ -51,7 +56,13 @@ def policy_step_ms(batches: int = 40) -> float:
 
 
 def measure(
-    db: str, processes: int, seconds: float, log_dir: Path, round_tag: str = "", clients: int = 8
+    db: str,
+    processes: int,
+    seconds: float,
+    log_dir: Path,
+    round_tag: str = "",
+    clients: int = 8,
+    routing: str = "random",
 ) -> dict[str, float]:
     with contextlib.ExitStack() as stack:
         servers = [
@@ -72,10 +83,13 @@ def measure(
             rng = np.random.default_rng(seed)
             https = [httpx.Client(base_url=url, timeout=120) for url in urls]
             while not done.is_set():
-                name = f"{tag}-{rng.integers(POLICIES)}"
+                policy = int(rng.integers(POLICIES))
+                name = f"{tag}-{policy}"
                 X = rng.standard_normal((BATCH, FEATURES)).round(4)
+                # by policy: the process the policy's path hashes to (here policy mod n)
+                home = https[policy % len(urls)] if routing == "policy" else None
                 started = time.perf_counter()
-                response = https[rng.integers(len(urls))].post(
+                response = (home or https[rng.integers(len(urls))]).post(
                     f"/v1/policies/{name}/decide", json={"applicants": X.tolist()}
                 )
                 elapsed = time.perf_counter() - started
@@ -90,8 +104,12 @@ def measure(
                     if d["accept"]
                 ]
                 if outcomes:
-                    answer = https[rng.integers(len(urls))].post(
-                        "/v1/feedback", json={"outcomes": outcomes}
+                    answer = (
+                        home.post(f"/v1/policies/{name}/feedback", json={"outcomes": outcomes})
+                        if home
+                        else https[rng.integers(len(urls))].post(
+                            "/v1/feedback", json={"outcomes": outcomes}
+                        )
                     )
                     assert answer.status_code == 200, answer.text
 
@@ -163,6 +181,12 @@ def main() -> None:
     parser.add_argument(
         "--clients", type=int, default=8, help="client threads, each one request at a time (8)"
     )
+    parser.add_argument(
+        "--routing",
+        default="random,policy",
+        help="comma-separated: random (each request to a random process) and/or policy (each "
+        "policy's requests to one process)",
+    )
     parser.add_argument("--no-sqlite", action="store_true", help="skip the SQLite file rows")
     args = parser.parse_args()
     counts = [int(n) for n in args.processes.split(",")]
@@ -172,19 +196,23 @@ def main() -> None:
         targets = [("PostgreSQL", args.db)]
         if not args.no_sqlite:
             targets.append(("SQLite file", f"sqlite:///{tmp}/plot.db"))
-        for label, db in targets:
+        for (label, db), routing in itertools.product(targets, args.routing.split(",")):
             rounds: dict[int, list[dict[str, float]]] = {n: [] for n in counts}
             for r in range(args.repeats):  # the counts in turn, so a slow spell hits them all
                 for n in counts:
-                    found = measure(db, n, args.seconds, Path(tmp), f"r{r}", args.clients)
+                    tag = f"{routing[0]}{r}"
+                    found = measure(db, n, args.seconds, Path(tmp), tag, args.clients, routing)
                     rounds[n].append(found)
                     rate = found["per_s"]
-                    print(f"{label} x{n}, round {r + 1}: {rate:.1f} decides/s", flush=True)
+                    print(
+                        f"{label}, {routing} routing, x{n}, round {r + 1}: {rate:.1f} decides/s",
+                        flush=True,
+                    )
             medians = {n: _median_round(found) for n, found in rounds.items()}
             for n in counts:
                 per_s = [found["per_s"] for found in rounds[n]]
                 speedup = medians[n]["per_s"] / medians[counts[0]]["per_s"]
-                rows.append((label, n, medians[n], speedup, min(per_s), max(per_s)))
+                rows.append((label, routing, n, medians[n], speedup, min(per_s), max(per_s)))
     print(f"\npolicy step alone (default plot, {FEATURES} features, B = {BATCH}): {step:.1f} ms")
     print(
         f"\nMedian of {args.repeats} rounds per row (decides/s of every round: min-max); "
@@ -192,13 +220,14 @@ def main() -> None:
         " Cores busy over the median round's window (of 2): the server processes, the database"
         " (PostgreSQL's processes; a SQLite file has none), the benchmark's own clients, and the"
         " whole machine."
-        "\n\n| database | processes | decides/s | rounds min-max | speed-up | decide p50 ms "
-        "| decide p99 ms | cores: servers | database | clients | machine |"
-        "\n|---|---|---|---|---|---|---|---|---|---|---|"
+        "\n\n| database | routing | processes | decides/s | rounds min-max | speed-up "
+        "| decide p50 ms | decide p99 ms | cores: servers | database | clients | machine |"
+        "\n|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
-    for label, n, found, speedup, low, high in rows:
+    for label, routing, n, found, speedup, low, high in rows:
         print(
-            f"| {label} | {n} | {found['per_s']:.1f} | {low:.1f}-{high:.1f} | {speedup:.2f}x "
+            f"| {label} | {routing} | {n} | {found['per_s']:.1f} | {low:.1f}-{high:.1f} "
+            f"| {speedup:.2f}x "
             f"| {found['p50']:.0f} | {found['p99']:.0f} | {found['servers']:.2f} "
             f"| {found['database']:.2f} | {found['clients']:.2f} | {found['machine']:.2f} |"
         )
