@@ -169,9 +169,10 @@ class Trainer:
         if decoupled and weight_decay:
             # A weight the data never move (an input that is always 0) only shrinks, by
             # (1 - lr lambda) a step, into float32's subnormal range, where x86 arithmetic is
-            # about a hundred times slower: the fit of MNIST's blank pixels slowed down several
-            # fold. Below 1e-30 a weight moves no logit, so it is set to exactly 0, where the
-            # shrink keeps it (once a call: one call cannot shrink 1e-30 to 1e-38).
+            # many times slower (MNIST's blank pixels: runs several times longer). Below 1e-30 a
+            # weight moves no logit, so it is set to exactly 0, where the shrink keeps it. Once
+            # a call: a call shrinks by (1 - lr lambda)^steps, far from the 1e-8 that takes
+            # 1e-30 below 1.2e-38 unless lr lambda steps > 18.
             theta.masked_fill_(theta.abs() < _NEGLIGIBLE, 0.0)
         W1, b1, w2, b2 = net.W1, net.b1, net.w2, net.b2
         grad = torch.zeros_like(theta)
