@@ -104,13 +104,9 @@ def measure(
                     if d["accept"]
                 ]
                 if outcomes:
-                    answer = (
-                        home.post(f"/v1/policies/{name}/feedback", json={"outcomes": outcomes})
-                        if home
-                        else https[rng.integers(len(urls))].post(
-                            "/v1/feedback", json={"outcomes": outcomes}
-                        )
-                    )
+                    target = home or https[rng.integers(len(urls))]
+                    path = f"/v1/policies/{name}/feedback" if home else "/v1/feedback"
+                    answer = target.post(path, json={"outcomes": outcomes})
                     assert answer.status_code == 200, answer.text
 
         threads = [threading.Thread(target=client, args=(s,)) for s in range(clients)]

@@ -136,8 +136,9 @@ class PLOT(Policy):
         The base network and its training, as in :class:`~service.policies.base.Policy`;
         ``weight_decay`` defaults to 1e-4 here (0 for the other policies). The clone trains
         with the same ``optimizer``. ``optimizer="adamw"`` (decoupled weight decay) was
-        screened in round 6 (docs/RESULTS.md): at ``weight_decay`` 0.01-0.1 it lifted MNIST
-        past NeuralUCB's reward but cost Adult or Bank, so it is not the default.
+        screened in round 6 (docs/RESULTS.md): at ``weight_decay=0.03`` it brought MNIST level
+        with NeuralUCB, but with the margin of 6 it leaves PLOT trapped in the XOR scenario,
+        and without it it loses Bank, so it is not the default.
 
     Notes
     -----
