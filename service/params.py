@@ -80,6 +80,7 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "lr": Interval(0, 1, open_low=True),
     "weight_decay": Interval(0, 10),
     "clone_weight_decay": Interval(0, 10),
+    "screen_weight_decay": Interval(0, 10),
     "clone_anchor": Interval(0, 100, open_low=True),
     "prior": Interval(0, 10_000),
     "epsilon": Interval(0, 1),
@@ -240,20 +241,21 @@ def effective_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
 
 def adam_steps(algorithm: str, params: dict[str, Any]) -> int:
     """Adam steps per decide at most: the base model's (times PLOT's ``l2_candidates``, each
-    candidate a full base fit), plus PLOT's clone's (None: 8x steps, as
-    :meth:`PLOT._optimistic_clone` reads it).
+    candidate a full base fit, plus one more fit for PLOT's screen), plus PLOT's clone's (None:
+    8x steps, as :meth:`PLOT._optimistic_clone` reads it).
 
     Examples
     --------
-    >>> adam_steps("plot", {}), adam_steps("plot", {"l2_candidates": 3})
-    (200, 400)
+    >>> adam_steps("plot", {"screen_weight_decay": None}), adam_steps("plot", {"l2_candidates": 3})
+    (200, 500)
     """
     full = effective_params(algorithm, params)
     steps = int(full["steps"])
     if "clone_steps" not in full:
         return steps
     clone = full["clone_steps"]
-    base = steps * int(full.get("l2_candidates", 1))
+    fits = int(full.get("l2_candidates", 1)) + (full.get("screen_weight_decay") is not None)
+    base = steps * fits
     return base + (8 * steps if clone is None else int(clone))
 
 
@@ -263,7 +265,7 @@ def training_work(algorithm: str, params: dict[str, Any], n_features: int) -> fl
 
     Examples
     --------
-    >>> f"{training_work('plot', {}, 8):.3g}"  # 200 steps of an 8 x 40 network, minibatch 32
+    >>> f"{training_work('plot_paper', {'clone_steps': 100}, 8):.3g}"  # 200 steps, 8 x 40
     '2.04e+08'
     """
     full = effective_params(algorithm, params)
@@ -274,8 +276,9 @@ def training_work(algorithm: str, params: dict[str, Any], n_features: int) -> fl
 def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) -> int:
     """How many numbers a checkpoint of the policy holds: the network's weights, plus
     NeuralUCB's diagonal design (one per weight) or Neural-LinUCB's (hidden + 1)^2 design, or
-    for PLOT its band's diagonal design (``nu`` set) and, with ``l2_candidates = K > 1``, the
-    K candidates' weights and scores.
+    for PLOT its band's diagonal design (``nu`` set), its screen's weights
+    (``screen_weight_decay`` set) and, with ``l2_candidates = K > 1``, the K candidates' weights
+    and scores.
 
     Examples
     --------
@@ -292,8 +295,9 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
     kind = POLICIES[algorithm]
     if issubclass(kind, PLOT):
         band = theta if full.get("nu") is not None else 0
+        screen = theta if full.get("screen_weight_decay") is not None else 0
         k = int(full.get("l2_candidates", 1))
-        return theta + band + (k * (theta + 1) if k > 1 else 0)
+        return theta + band + screen + (k * (theta + 1) if k > 1 else 0)
     if issubclass(kind, NeuralUCB):
         return 2 * theta
     if issubclass(kind, NeuralLinUCB):

@@ -183,15 +183,17 @@ class Policy(ABC):
         self._n_batches = 0
         self._n_decided = 0
 
-    def _trainer_with(self, weight_decay: float, prior: float = 0.0) -> Trainer:
-        """A trainer with this policy's learning rate, minibatch and optimizer, and this
-        decay (and prior)."""
+    def _trainer_with(
+        self, weight_decay: float, prior: float = 0.0, optimizer: str | None = None
+    ) -> Trainer:
+        """A trainer with this policy's learning rate and minibatch, and this decay (and prior,
+        and optimizer: the policy's own unless given)."""
         return Trainer(
             lr=self.lr,
             batch_size=self.batch_size,
             weight_decay=weight_decay,
             prior=prior,
-            optimizer=self.optimizer,
+            optimizer=self.optimizer if optimizer is None else optimizer,
         )
 
     # -- the interface -----------------------------------------------------------------------

@@ -22,7 +22,8 @@ class PLOT(Policy):
        paper; see ``coin``);
     2. pseudo set ``B~_t = {x_j : q_j = 1 and -kappa <= f_theta_t(x_j) < 0}`` (coin and base
        rejects, within a margin ``kappa`` of the boundary in logit space; ``kappa = inf`` is the
-       paper; with ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
+       paper; with a screen ``s_t`` the margin is on its logits, ``-kappa <= f_s_t(x_j) < 0``,
+       and ``f_theta_t(x_j) < 0``; with ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
 
            L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
@@ -61,6 +62,19 @@ class PLOT(Policy):
     margin
         ``kappa`` (6): only base rejects with logit ``>= -kappa`` (base probability of repayment
         ``>= sigmoid(-6) = 0.25%``) may be pseudo-labelled; None: every base reject (the paper).
+    screen_weight_decay
+        None: the margin is measured on the base model's logits. A number ``lambda_s``: on the
+        logits of a *screen*, a second network from the same initial weights, fitted each batch
+        on the base model's own minibatches but with Adam's coupled L2 ``lambda_s``
+        (``optimizer="adam"``, whatever ``optimizer`` is); a base reject is then pseudo-labelled
+        only if the screen rejects it too, within the margin:
+        ``-kappa <= f_screen(x) < 0``. Why: the margin is a statement about a probability, so
+        it needs logits whose scale does not depend on how the base model is regularised. Under
+        decoupled weight decay (``optimizer="adamw"``, which fits MNIST's faint pixels that
+        Adam's L2 erases) the base model puts applicants it has never seen (the XOR trap's
+        unseen repayers) far below the boundary, out of any fixed margin; Adam's L2 keeps a
+        network's logits moderate where data are few, so on the screen they stay within reach
+        (docs/RESULTS.md, round 7). One more base fit per decide.
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -177,6 +191,7 @@ class PLOT(Policy):
         clone_steps: int | None = 100,
         decide_with: str = "clone",
         margin: float | None = 6.0,
+        screen_weight_decay: float | None = None,
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",
@@ -216,6 +231,10 @@ class PLOT(Policy):
             raise ValueError("weight and radius must be positive")
         if margin is not None and not (0 < margin < math.inf):
             raise ValueError(f"margin must be a positive finite number or None, got {margin}")
+        if screen_weight_decay is not None and not (0 <= screen_weight_decay < math.inf):
+            raise ValueError(
+                f"screen_weight_decay must be finite and >= 0 or None, got {screen_weight_decay}"
+            )
         if clone_weight_decay is not None and not (0 <= clone_weight_decay < math.inf):
             raise ValueError(
                 f"clone_weight_decay must be finite and >= 0, got {clone_weight_decay}"
@@ -242,6 +261,7 @@ class PLOT(Policy):
         self.clone_steps = clone_steps
         self.decide_with = decide_with
         self.margin = margin
+        self.screen_weight_decay = screen_weight_decay
         self.clone_weight_decay = clone_weight_decay
         self.clone_anchor = clone_anchor
         self.weight_schedule = weight_schedule
@@ -256,6 +276,14 @@ class PLOT(Policy):
         # NeuralUCB's diagonal design of the labelled gradient features (ridge 1), if nu is set
         self._z_diag = torch.ones_like(self._model.theta) if nu is not None else None
         self._optimistic_model = self._model
+        # the screen (screen_weight_decay): a second network from the same initial weights,
+        # trained with Adam's coupled L2, on whose logits the margin is measured
+        self._screen = None if screen_weight_decay is None else self._model.clone()
+        self._screen_trainer = (
+            None
+            if screen_weight_decay is None
+            else self._trainer_with(screen_weight_decay, prior, optimizer="adam")
+        )
         if prior:  # the base model's fits are MAP estimates under the prior
             self._trainer = self._trainer_with(weight_decay, prior)
         # the clone's own L2, so that one pseudo point cannot simply be memorised
@@ -287,6 +315,16 @@ class PLOT(Policy):
         return self.l2_ladder()[self._selected]
 
     def _fit(self) -> None:
+        if self._screen is not None:
+            # the screen on the base model's minibatches (the generator rewound after it), so
+            # the two differ only in how they are regularised
+            assert self._screen_trainer is not None
+            start = self._rng.bit_generator.state
+            self._screen_trainer.fit(
+                self._screen, self._buffer.X, self._buffer.y, self._buffer.rows(), self.steps,
+                self._rng,
+            )
+            self._rng.bit_generator.state = start
         if self.l2_candidates == 1:
             super()._fit()
             return
@@ -328,10 +366,12 @@ class PLOT(Policy):
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
         base_logits = self._model.logits(X)
         coin = torch.from_numpy(self._rng.random(len(X)) < self._coin_probability(base_logits))
-        # 2. pseudo set: coin-selected base rejects (within the margin of the boundary)
-        pseudo = coin & (base_logits < 0)
+        # 2. pseudo set: coin-selected base rejects (within the margin of the boundary, on the
+        # screen's logits if there is a screen, which must reject them too)
+        screen_logits = base_logits if self._screen is None else self._screen.logits(X)
+        pseudo = coin & (base_logits < 0) & (screen_logits < 0)
         if self.margin is not None:
-            pseudo &= base_logits >= -self.margin
+            pseudo &= screen_logits >= -self.margin
         if self.nu is not None:
             pseudo &= base_logits + self.nu * self._width(X) >= 0
         if not pseudo.any():  # the clone of an empty pseudo set is the base model
@@ -356,6 +396,8 @@ class PLOT(Policy):
 
     def _extra_state(self) -> dict[str, Any]:
         state: dict[str, Any] = {}
+        if self._screen is not None:
+            state["screen_theta"] = self._screen.theta.clone()
         if self._z_diag is not None:
             state["z_diag"] = self._z_diag.clone()
         if self.l2_candidates > 1:
@@ -365,6 +407,8 @@ class PLOT(Policy):
         return state
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
+        if self._screen is not None:
+            self._screen.theta.copy_(state["screen_theta"])
         if self._z_diag is not None:
             self._z_diag.copy_(state["z_diag"])
         if self.l2_candidates > 1:

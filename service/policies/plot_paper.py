@@ -50,6 +50,7 @@ class PaperPLOT(PLOT):
             clone_steps=clone_steps,
             decide_with=decide_with,
             margin=margin,
+            screen_weight_decay=None,
             clone_weight_decay=clone_weight_decay,
             weight_schedule=weight_schedule,
             tau=tau,

@@ -444,3 +444,82 @@ def test_clone_anchor_pulls_the_clone_toward_its_base_model():
 def test_clone_anchor_refuses_what_it_cannot_mean(anchor):
     with pytest.raises(ValueError):
         PLOT(2, clone_anchor=anchor)
+
+
+# -- round 7: the margin measured on a screen ------------------------------------------------
+
+
+def test_a_screen_trained_as_the_base_model_is_the_base_model():
+    """``screen_weight_decay``: the screen starts from the base model's weights and trains on its
+    minibatches, so a screen with the base model's own training (Adam, the same L2) ends bit for
+    bit where the base model does, PLOT then decides exactly as without it, and the generator
+    moves on as one fit's would."""
+    same = {"epsilon": 0.5, "optimizer": "adam", "weight_decay": 1e-4}
+    plain, _ = _labelled_plot(**same, screen_weight_decay=None)
+    screened, _ = _labelled_plot(**same, screen_weight_decay=1e-4)
+    X = plain._buffer.labelled_X
+    a, b = plain.decide(X), screened.decide(X)
+    assert screened._screen is not None
+    assert torch.equal(screened._screen.theta, screened._model.theta)
+    np.testing.assert_array_equal(a.pseudo_labelled, b.pseudo_labelled)
+    np.testing.assert_array_equal(a.p_decide, b.p_decide)
+    assert plain._rng.bit_generator.state == screened._rng.bit_generator.state
+
+
+def test_the_margin_is_measured_on_the_screen_which_must_reject_too():
+    """With a screen, a coin-selected base reject is pseudo-labelled iff the screen rejects it
+    within the margin, ``-kappa <= f_screen(x) < 0``: a confident base model (AdamW, no decay)
+    and a heavily regularised screen (Adam, L2 1) disagree about who is within the margin, and
+    the pseudo set follows the screen. The screen trains with Adam's coupled L2, whatever the
+    base model's optimizer."""
+    rng = np.random.default_rng(5)
+    X = torch.from_numpy(rng.normal(3.0, 3.0, (200, 2)).astype(np.float32))
+    policy = PLOT(
+        2, seed=2, hidden=8, steps=200, clone_steps=5, epsilon=1.0, margin=0.5,
+        optimizer="adamw", weight_decay=0.0, screen_weight_decay=1.0,
+    )  # fmt: skip
+    assert policy._screen_trainer is not None
+    assert policy._screen_trainer.optimizer == "adam"
+    assert policy._screen_trainer.weight_decay == 1.0
+    policy.learn(X[:100], (X[:100, 0] > 3).long())
+    X = X[100:]
+    decisions = policy.decide(X)
+    base, screen = policy._model.logits(X), policy._screen.logits(X)
+    expected = (base < 0) & (screen < 0) & (screen >= -0.5)
+    on_base = (base < 0) & (base >= -0.5)
+    assert expected.any() and not torch.equal(expected, on_base)
+    np.testing.assert_array_equal(decisions.pseudo_labelled, expected.numpy())
+
+
+def test_the_screen_survives_a_checkpoint():
+    """A restart from a checkpoint (torch.save, weights only) with the buffer put back decides
+    exactly as the policy that never stopped: the screen's weights are in the checkpoint."""
+    rng = np.random.default_rng(11)
+    X = rng.normal(0.0, 1.0, (600, 3)).astype(np.float32)
+    y = (X[:, 0] + 0.5 * rng.normal(size=600) > 0).astype(np.int64)
+    params = {**SMALL, "clone_steps": 10, "epsilon": 0.5, "screen_weight_decay": 1e-2}
+    original = PLOT(3, seed=9, **params)
+    for _ in range(6):
+        rows = rng.integers(0, 600, 32)
+        decisions = original.decide(X[rows])
+        accepted = rows[decisions.accept]
+        original.learn(X[accepted], y[accepted])
+    blob = io.BytesIO()
+    torch.save(original.state_dict(), blob)
+    state = torch.load(io.BytesIO(blob.getvalue()), weights_only=True)
+    assert original._screen is not None
+    assert torch.equal(state["screen_theta"], original._screen.theta)
+    restored = PLOT(3, seed=0, **params)
+    restored.load_state_dict(state)
+    restored.restore_labelled(original._buffer.labelled_X, original._buffer.labelled_y)
+    assert restored._screen is not None
+    assert torch.equal(restored._screen.theta, original._screen.theta)
+    a, b = original.decide(X[300:364]), restored.decide(X[300:364])
+    np.testing.assert_array_equal(a.pseudo_labelled, b.pseudo_labelled)
+    np.testing.assert_array_equal(a.p_decide, b.p_decide)
+
+
+@pytest.mark.parametrize("decay", [-1.0, float("inf"), float("nan")])
+def test_screen_weight_decay_refuses_what_it_cannot_mean(decay):
+    with pytest.raises(ValueError):
+        PLOT(2, screen_weight_decay=decay)
