@@ -246,8 +246,11 @@ def adam_steps(algorithm: str, params: dict[str, Any]) -> int:
 
     Examples
     --------
-    >>> adam_steps("plot", {"screen_weight_decay": None}), adam_steps("plot", {"l2_candidates": 3})
-    (200, 500)
+    >>> no_screen = {"screen_weight_decay": None}
+    >>> adam_steps("plot", no_screen), adam_steps("plot", {**no_screen, "l2_candidates": 3})
+    (200, 400)
+    >>> adam_steps("plot", {"screen_weight_decay": 1e-4})  # one more base fit for the screen
+    300
     """
     full = effective_params(algorithm, params)
     steps = int(full["steps"])
@@ -286,8 +289,11 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
     201
     >>> checkpoint_numbers("neural_linucb", {"hidden": 40}, 3)
     1882
-    >>> checkpoint_numbers("plot", {"hidden": 40, "l2_candidates": 3}, 3)  # 201 + 3 x 202
+    >>> no_screen = {"hidden": 40, "screen_weight_decay": None}
+    >>> checkpoint_numbers("plot", {**no_screen, "l2_candidates": 3}, 3)  # 201 + 3 x 202
     807
+    >>> checkpoint_numbers("plot", {"hidden": 40, "screen_weight_decay": 1e-4}, 3)  # 2 x 201
+    402
     """
     full = effective_params(algorithm, params)
     hidden = int(full["hidden"])
