@@ -68,7 +68,7 @@ class Interval:
 # - alpha, nu <= 1000: the bonus is added to a float32 logit (the paper's grid tops at 10);
 # - horizon, seed: stored as JSON integers and used by numpy, so within a 64-bit integer;
 # - l2_candidates <= 7: PLOT's ladder tops at weight_decay x 10^(K-2), which must stay <= 10 (the
-#   constructor refuses more: 7 is the most the default weight_decay 1e-4 allows), and each
+#   constructor refuses more: 7 is the most a weight_decay of 1e-4 allows), and each
 #   candidate is another base fit per decide.
 PARAM_DOMAINS: dict[str, Interval] = {
     "hidden": Interval(1, 4096),

@@ -60,10 +60,12 @@ class PLOT(Policy):
     clone_steps
         Adam steps of the clone per batch (100); None means 8x ``steps`` (the authors' budget).
     margin
-        ``kappa`` (6): only base rejects with logit ``>= -kappa`` (base probability of repayment
-        ``>= sigmoid(-6) = 0.25%``) may be pseudo-labelled; None: every base reject (the paper).
+        ``kappa`` (4): only base rejects with logit ``>= -kappa`` (on the screen's logits if
+        there is one: probability of repayment ``>= sigmoid(-4) = 1.8%``) may be pseudo-labelled;
+        None: every base reject (the paper).
     screen_weight_decay
-        None: the margin is measured on the base model's logits. A number ``lambda_s``: on the
+        ``lambda_s`` (1e-4), or None: the margin is measured on the base model's logits. A
+        number: on the
         logits of a *screen*, a second network from the same initial weights, fitted each batch
         on the base model's own minibatches but with Adam's coupled L2 ``lambda_s``
         (``optimizer="adam"``, whatever ``optimizer`` is); a base reject is then pseudo-labelled
@@ -124,7 +126,7 @@ class PLOT(Policy):
         ``K >= 2`` PLOT chooses the base model's L2 online by prequential model selection
         (Dawid 1984): ``K`` networks from the same initial weights, with the L2 ladder
         ``lambda_1 = weight_decay``, ``lambda_2 = 0``, ``lambda_k = weight_decay 10^(k-2)``
-        (``k >= 3``; ``K = 3`` at the default ``weight_decay`` is {1e-4, 0, 1e-3}), are each
+        (``k >= 3``; ``K = 3`` at ``weight_decay=1e-4`` is {1e-4, 0, 1e-3}), are each
         fitted ``steps`` steps every decide on the same minibatches. Each outcome ``(x, y)``
         is scored, as it arrives, by every candidate's prediction of it, which is out of
         sample (the candidates were last fitted before ``y`` was known; with delayed outcomes
@@ -148,26 +150,31 @@ class PLOT(Policy):
         scores only the side of the boundary, what the lender is paid for.
     hidden, lr, steps, batch_size, seed, weight_decay, optimizer
         The base network and its training, as in :class:`~service.policies.base.Policy`;
-        ``weight_decay`` defaults to 1e-4 here (0 for the other policies). The clone trains
-        with the same ``optimizer``. ``optimizer="adamw"`` (decoupled weight decay) was
-        screened in round 6 (docs/RESULTS.md): at ``weight_decay=0.03`` it brought MNIST level
-        with NeuralUCB, but with the margin of 6 it leaves PLOT trapped in the XOR scenario,
-        and without it it loses Bank, so it is not the default.
+        here the base model trains with decoupled weight decay by default
+        (``optimizer="adamw"``, ``weight_decay=0.1``: every weight shrinks by ``1 - lr lambda``
+        a step; the other policies default to Adam with no decay). The clone trains with the
+        same ``optimizer``; the screen with Adam's L2.
 
     Notes
     -----
-    The defaults (100 clone steps, ``kappa = 6``, weight decay 1e-4, the clone deciding) were
-    chosen on seeds 100 and 101 (docs/RESULTS.md, "The PLOT study"), one setting for every data
+    The defaults (100 clone steps, decoupled weight decay 0.1, a screen with Adam's L2 1e-4,
+    ``kappa = 4`` on the screen, the clone deciding) were chosen on seeds that no reported
+    table uses (docs/RESULTS.md, "The PLOT study": 100-101 for the clone's budget, the margin
+    and the L2; round 7, 115-122, for the screen and the decay), one setting for every data
     set, and so that PLOT still escapes the XOR trap that holds greedy (a tighter margin,
     ``kappa = 2``, leaves it trapped on some seeds: the repayers it has never seen sit far
-    below the boundary). Why these: without weight decay the base network's logits run off to
-    below -20 on data it has memorised, so "how far from the boundary" means nothing, and an
+    below the boundary). Why these: without regularisation the base network's logits run off
+    to below -20 on data it has memorised, so "how far from the boundary" means nothing, and an
     800-step clone memorises any single pseudo point whatever its neighbours say: the optimism
-    lends to pseudo-labelled defaulters nearly as often as to repayers. A light L2 keeps the
-    logits on a scale where ``kappa`` means a probability, and the margin spends no exploration
-    on rejects the base model is sure of (on Bank, where 89% default, most of them). The
-    authors' settings remain the preset
-    :class:`~service.policies.plot_paper.PaperPLOT` (``plot_paper``).
+    lends to pseudo-labelled defaulters nearly as often as to repayers. Decoupled decay keeps
+    the fit that MNIST needs and the calibration that Adult and Bank need (Adam's coupled L2
+    erases the weights that gradients barely move, such as MNIST's faint pixels); the screen
+    keeps the margin on a scale where ``kappa`` means a probability, and the margin spends no
+    exploration on rejects the screen is sure of (on Bank, where 89% default, most of them).
+    Until round 7 the default was Adam's L2 1e-4 on the base itself with ``kappa = 6``:
+    ``plot:optimizer=adam:weight_decay=0.0001:screen_weight_decay=None:margin=6``. The
+    authors' settings remain the preset :class:`~service.policies.plot_paper.PaperPLOT`
+    (``plot_paper``).
 
     Examples
     --------
@@ -190,8 +197,8 @@ class PLOT(Policy):
         radius: float | None = None,
         clone_steps: int | None = 100,
         decide_with: str = "clone",
-        margin: float | None = 6.0,
-        screen_weight_decay: float | None = None,
+        margin: float | None = 4.0,
+        screen_weight_decay: float | None = 1e-4,
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",
@@ -208,8 +215,8 @@ class PLOT(Policy):
         steps: int = 100,
         batch_size: int = 32,
         seed: int = 0,
-        weight_decay: float = 1e-4,
-        optimizer: str = "adam",
+        weight_decay: float = 0.1,
+        optimizer: str = "adamw",
     ):
         if decide_with not in ("clone", "selected"):
             raise ValueError(f"decide_with must be 'clone' or 'selected', got {decide_with!r}")

@@ -186,7 +186,9 @@ def test_plot_prior_reaches_the_base_model_and_the_clone():
     X = policy._buffer.labelled_X
     reference = copy.deepcopy(policy)
     policy.decide(X)  # epsilon 0: no pseudo point, so only the base model is fitted
-    Trainer(lr=policy.lr, weight_decay=1e-4 + 3.0 / 60).fit(
+    Trainer(
+        lr=policy.lr, weight_decay=policy.weight_decay + 3.0 / 60, optimizer=policy.optimizer
+    ).fit(
         reference._model,
         X,
         reference._buffer.labelled_y,
@@ -199,7 +201,9 @@ def test_plot_prior_reaches_the_base_model_and_the_clone():
     reference = copy.deepcopy(policy)
     clone = policy._optimistic_clone(pseudo_X)
     expected = reference._model.clone()
-    Trainer(lr=policy.lr, weight_decay=1e-4 + 3.0 / 62).fit(
+    Trainer(
+        lr=policy.lr, weight_decay=policy.weight_decay + 3.0 / 62, optimizer=policy.optimizer
+    ).fit(
         expected,
         torch.cat([X, pseudo_X]),
         torch.cat([reference._buffer.labelled_y, torch.ones(2)]),
@@ -278,8 +282,8 @@ def test_l2_candidates_share_minibatches_and_differ_only_in_their_l2():
     from the same weights and trains on the same minibatches, so the first (the configured L2)
     is exactly the single base model of ``l2_candidates=1``, and the generator moves on as one
     fit's would (the coins after it are the same)."""
-    single, _ = _labelled_plot(epsilon=0.5)
-    several, _ = _labelled_plot(epsilon=0.5, l2_candidates=3)
+    single, _ = _labelled_plot(epsilon=0.5, weight_decay=1e-4)
+    several, _ = _labelled_plot(epsilon=0.5, weight_decay=1e-4, l2_candidates=3)
     assert several.l2_ladder() == [1e-4, 0.0, 1e-3]
     X = single._buffer.labelled_X
     a, b = single.decide(X), several.decide(X)
@@ -297,7 +301,7 @@ def test_l2_candidates_are_scored_out_of_sample_and_the_best_decides():
     """Each outcome adds ``BCE(f_k(x), y)`` at the candidate's weights before it trains on it;
     the candidate with the lowest sum is the base model the batch is decided with. Ignoring the
     parameter (always the first candidate) decides differently."""
-    policy, _ = _labelled_plot(epsilon=0.0, l2_candidates=3)
+    policy, _ = _labelled_plot(epsilon=0.0, weight_decay=1e-4, l2_candidates=3)
     X = policy._buffer.labelled_X
     policy.decide(X)
     late_X = torch.tensor([[0.5, -0.2], [5.5, 6.1], [0.0, 0.3]])
