@@ -6,15 +6,18 @@
 Rows: the project's trainer (hand-written gradients, fused Adam), the same without the fused
 Adam kernel, and a plain torch loop (nn.Sequential + autograd + torch.optim.Adam), all at the
 authors' budget of 100 base and 800 clone Adam steps of minibatch 32 (``plot_paper``); the
-last row is PLOT's default (100 clone steps; with its margin a batch may have no pseudo point).
+last rows are PLOT's default (100 clone steps, its screen a second base fit; epsilon = 1 makes
+every batch train a clone) and its round-1 default (no screen).
 Features are Adult's (d = 108) when PLOT_DATA_DIR holds it, else Gaussian noise of that width.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
+from collections.abc import Callable
 from typing import cast
 
 import numpy as np
@@ -25,6 +28,11 @@ from service.policies.network import MLP
 from service.policies.plot import PLOT
 from service.policies.plot_paper import PaperPLOT
 from service.policies.trainer import Trainer
+
+# PLOT's default until round 7 of the study (docs/RESULTS.md): Adam's L2 on the base, no screen
+ROUND_1_PLOT = functools.partial(
+    PLOT, optimizer="adam", weight_decay=1e-4, screen_weight_decay=None, margin=6.0
+)
 
 
 class PlainTorchTrainer:
@@ -43,7 +51,11 @@ class PlainTorchTrainer:
         steps: int,
         rng: np.random.Generator,
         weight: torch.Tensor | None = None,
+        anchor: torch.Tensor | None = None,
+        anchor_weight: float = 0.0,
     ) -> None:
+        # PLOT passes its clone anchor (None at the timed settings): refuse what is not timed
+        assert anchor is None and anchor_weight == 0.0, "the plain loop has no anchor"
         d, h = net.n_features, net.hidden
         first, last = torch.nn.Linear(d, h), torch.nn.Linear(h, 1)
         module = torch.nn.Sequential(first, torch.nn.ReLU(), last)
@@ -114,12 +126,14 @@ def main() -> None:
     print("|---|---|---|---|---|")
     fused = dict(trainer_module._FUSED)
     unfused = dict.fromkeys(fused)
-    variants = [
+    variants: list[tuple[str, dict, bool, Callable[..., PLOT]]] = [
         ("hand-written gradients + fused Adam (the project's)", fused, False, PaperPLOT),
         ("hand-written gradients + in-place Adam ops", unfused, False, PaperPLOT),
         ("plain torch: autograd + torch.optim.Adam", fused, True, PaperPLOT),
-        ("the project's, PLOT's default (100 clone steps, margin 6)", fused, False, PLOT),
-    ]
+        ("the project's, PLOT's default (AdamW base, screen, 100 clone steps)", fused, False, PLOT),
+        ("the project's, PLOT's round-1 default (no screen, 100 clone steps)", fused, False,
+         ROUND_1_PLOT),
+    ]  # fmt: skip
     for name, adam_kernels, plain, policy_class in variants:
         trainer_module._FUSED.update(adam_kernels)
         for n_labelled in (1_000, 10_000, 60_000):
