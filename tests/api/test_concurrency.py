@@ -67,7 +67,7 @@ def test_concurrent_clients_on_one_policy_lose_nothing(open_app, db_path):
 
 
 def test_health_and_other_policies_stay_responsive_while_a_model_trains(client):
-    create_policy(client, "heavy", params={"steps": 15_000})
+    create_policy(client, "heavy", params={"steps": 7_500})  # x2: the screen
     create_policy(client, "light")
     first = decide(client, [[1.0, 2.0, 3.0], [-1.0, 0.0, 0.0]], "heavy")
     feedback(client, [(first[0]["decision_id"], True), (first[1]["decision_id"], False)])
