@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -268,13 +269,19 @@ def plot_reward(records: list[dict[str, Any]], path: Path) -> None:
 
 def plot_curves(records: list[dict[str, Any]], path: Path, key: str, ylabel: str) -> None:
     """One panel per data set: the records' ``key`` curves by policy, mean with ±1 std shaded;
-    PLOT's policies drawn thicker."""
+    PLOT's policies drawn thicker. One legend below the panels, one colour per policy in all of
+    them (a grid's policy specs are long, and inside a panel they hid the curves)."""
     groups = group_runs(records)
     datasets = list(dict.fromkeys(d for d, _ in groups))
-    fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 3.8), squeeze=False)
+    policies = list(dict.fromkeys(p for _, p in groups))
+    # tab20: the grid has more variants than the default ten colours
+    palette = plt.cm.tab20.colors  # type: ignore[attr-defined]  # a ListedColormap
+    colour = {policy: palette[i % len(palette)] for i, policy in enumerate(policies)}
+    legend_rows = math.ceil(len(policies) / 2)
+    height = 3.8 + 0.2 * legend_rows
+    fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), height), squeeze=False)
+    handles: dict[str, Any] = {}
     for ax, dataset in zip(axes[0], datasets, strict=True):
-        # tab20: the grid has more variants than the default ten colours
-        ax.set_prop_cycle(color=plt.cm.tab20.colors)  # type: ignore[attr-defined]  # a ListedColormap
         for (d, policy), runs in groups.items():
             runs = [r for r in runs if key in r]  # records of older versions may lack a curve
             if d != dataset or not runs:
@@ -284,11 +291,11 @@ def plot_curves(records: list[dict[str, Any]], path: Path, key: str, ylabel: str
             mean, std = curves.mean(0), curves.std(0)
             t = np.arange(1, length + 1)
             width = 2 if runs[0]["algorithm"].startswith("plot") else 1
-            (line,) = ax.plot(t, mean, label=policy, lw=width)
-            ax.fill_between(t, mean - std, mean + std, alpha=0.2, color=line.get_color())
+            (handles[policy],) = ax.plot(t, mean, label=policy, lw=width, color=colour[policy])
+            ax.fill_between(t, mean - std, mean + std, alpha=0.2, color=colour[policy])
         ax.set(title=dataset, xlabel="batch", ylabel=ylabel)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=2, fontsize=7)
+    fig.tight_layout(rect=(0, (0.2 * legend_rows + 0.1) / height, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
