@@ -65,11 +65,10 @@ class PLOT(Policy):
         None: every base reject (the paper).
     screen_weight_decay
         ``lambda_s`` (1e-4), or None: the margin is measured on the base model's logits. A
-        number: on the
-        logits of a *screen*, a second network from the same initial weights, fitted each batch
-        on the base model's own minibatches but with Adam's coupled L2 ``lambda_s``
-        (``optimizer="adam"``, whatever ``optimizer`` is); a base reject is then pseudo-labelled
-        only if the screen rejects it too, within the margin:
+        number: on the logits of a *screen*, a second network from the same initial weights,
+        fitted each batch on the base model's own minibatches but with Adam's coupled L2
+        ``lambda_s`` (``optimizer="adam"``, whatever ``optimizer`` is); a base reject is then
+        pseudo-labelled only if the screen rejects it too, within the margin:
         ``-kappa <= f_screen(x) < 0``. Why: the margin is a statement about a probability, so
         it needs logits whose scale does not depend on how the base model is regularised. Under
         decoupled weight decay (``optimizer="adamw"``, which fits MNIST's faint pixels that
