@@ -473,18 +473,18 @@ def test_a_screen_trained_as_the_base_model_is_the_base_model():
 def test_the_margin_is_measured_on_the_screen_which_must_reject_too():
     """With a screen, a coin-selected base reject is pseudo-labelled iff the screen rejects it
     within the margin, ``-kappa <= f_screen(x) < 0``: a confident base model (AdamW, no decay)
-    and a heavily regularised screen (Adam, L2 1) disagree about who is within the margin, and
+    and a heavily regularised screen (Adam, L2 0.3) disagree about who is within the margin, and
     the pseudo set follows the screen. The screen trains with Adam's coupled L2, whatever the
     base model's optimizer."""
     rng = np.random.default_rng(5)
     X = torch.from_numpy(rng.normal(3.0, 3.0, (200, 2)).astype(np.float32))
     policy = PLOT(
         2, seed=2, hidden=8, steps=200, clone_steps=5, epsilon=1.0, margin=0.5,
-        optimizer="adamw", weight_decay=0.0, screen_weight_decay=1.0,
+        optimizer="adamw", weight_decay=0.0, screen_weight_decay=0.3,
     )  # fmt: skip
     assert policy._screen_trainer is not None
     assert policy._screen_trainer.optimizer == "adam"
-    assert policy._screen_trainer.weight_decay == 1.0
+    assert policy._screen_trainer.weight_decay == 0.3
     policy.learn(X[:100], (X[:100, 0] > 3).long())
     X = X[100:]
     decisions = policy.decide(X)
@@ -492,6 +492,7 @@ def test_the_margin_is_measured_on_the_screen_which_must_reject_too():
     expected = (base < 0) & (screen < 0) & (screen >= -0.5)
     on_base = (base < 0) & (base >= -0.5)
     assert expected.any() and not torch.equal(expected, on_base)
+    assert ((base < 0) & (screen >= 0)).any()  # base rejects the screen would lend to: left out
     np.testing.assert_array_equal(decisions.pseudo_labelled, expected.numpy())
 
 
