@@ -145,6 +145,12 @@ def _extremes(domain: Interval) -> list[float]:
 # Parameters that only act in a mode of the policy: tried in that mode.
 _MODE = {"tau": {"weight_schedule": "theorem"}, "delta": {"weight_schedule": "theorem"}}
 _MODE["gamma"] = {"coin": "gap"}
+# PLOT's default AdamW refuses lr x (decay + prior) > 1 (its own test above), so the prior's
+# extremes are tried under Adam's L2, which takes them
+_MODE["prior"] = {"optimizer": "adam"}
+# the L2 ladder tops at weight_decay x 10^(K-2) <= 10: its domain's K = 7 is for a decay of 1e-4
+# (PLOT refuses K = 7 at its default 0.1, a 422 at ["body", "params"])
+_MODE["l2_candidates"] = {"weight_decay": 1e-4}
 _INTEGER = {"hidden", "batch_size", "steps", "clone_steps", "horizon", "seed"}
 
 
