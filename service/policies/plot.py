@@ -327,7 +327,11 @@ class PLOT(Policy):
             assert self._screen_trainer is not None
             start = self._rng.bit_generator.state
             self._screen_trainer.fit(
-                self._screen, self._buffer.X, self._buffer.y, self._buffer.rows(), self.steps,
+                self._screen,
+                self._buffer.X,
+                self._buffer.y,
+                self._buffer.rows(),
+                self.steps,
                 self._rng,
             )
             self._rng.bit_generator.state = start
