@@ -12,7 +12,9 @@ PLOT's ``screen_weight_decay``. ``bench/plot_screen.py`` runs it with every opti
 ``plot:optimizer=adamw:weight_decay=W:screen_weight_decay=0.0001:margin=M`` (the same records:
 checked on Adult and Bank, seed 115, T = 300). With ``agree=false`` (the first variant tried)
 the screen need not reject a base reject for it to be pseudo-labelled, only put it within the
-margin; PLOT has no such option.
+margin; PLOT has no such option. ``floor=true`` (tried after round 7, on Bank only) widens the
+margin, when needed, to take in the batch's most plausible reject, so that the pseudo set is
+never empty for want of a reject within the margin.
 """
 
 import sys
@@ -36,6 +38,7 @@ class ScreenedPLOT(PLOT):
         weight_decay: float = 0.03,
         margin: float = 6.0,
         agree: bool = False,
+        floor: bool = False,
         epsilon: float = 0.1,
         seed: int = 0,
         clone_steps: int = 100,
@@ -54,6 +57,7 @@ class ScreenedPLOT(PLOT):
         )
         self.screen_weight_decay = screen_weight_decay
         self.agree = agree
+        self.floor = floor
         self._screen = self._model.clone()
         self._screen_trainer = Trainer(
             lr=self.lr, batch_size=self.batch_size, weight_decay=screen_weight_decay
@@ -78,9 +82,11 @@ class ScreenedPLOT(PLOT):
         base_logits = self._model.logits(X)
         screen_logits = self._screen.logits(X)
         coin = torch.from_numpy(self._rng.random(len(X)) < self.epsilon)
-        pseudo = coin & (base_logits < 0) & (screen_logits >= -self.margin)
-        if self.agree:
-            pseudo &= screen_logits < 0
+        rejects = (base_logits < 0) & (screen_logits < 0 if self.agree else True)
+        margin = self.margin
+        if self.floor and rejects.any():  # at least the batch's most plausible reject
+            margin = max(margin, float(-screen_logits[rejects].max()))
+        pseudo = coin & rejects & (screen_logits >= -margin)
         if not pseudo.any():
             self._optimistic_model = self._model
             return Decisions.from_logits(base_logits, base_logits, pseudo)
