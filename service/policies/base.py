@@ -262,14 +262,12 @@ class Policy(ABC):
     def _fit(self) -> None:
         """Fit the base model: ``steps`` Adam steps on the labelled buffer (PLOT with
         ``l2_candidates`` fits several and picks one)."""
-        self._trainer.fit(
-            self._model,
-            self._buffer.X,
-            self._buffer.y,
-            self._buffer.rows(),
-            self.steps,
-            self._rng,
-        )
+        self._fit_base_like(self._model, self._trainer)
+
+    def _fit_base_like(self, net: MLP, trainer: Trainer) -> None:
+        """Fit ``net`` with ``trainer`` as the base model is fitted: ``steps`` steps on the
+        labelled buffer, minibatches from the policy's generator."""
+        trainer.fit(net, self._buffer.X, self._buffer.y, self._buffer.rows(), self.steps, self._rng)
 
     @abstractmethod
     def _decide(self, X: torch.Tensor) -> Decisions:

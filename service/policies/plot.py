@@ -326,14 +326,7 @@ class PLOT(Policy):
             # the two differ only in how they are regularised
             assert self._screen_trainer is not None
             start = self._rng.bit_generator.state
-            self._screen_trainer.fit(
-                self._screen,
-                self._buffer.X,
-                self._buffer.y,
-                self._buffer.rows(),
-                self.steps,
-                self._rng,
-            )
+            self._fit_base_like(self._screen, self._screen_trainer)
             self._rng.bit_generator.state = start
         if self.l2_candidates == 1:
             super()._fit()
@@ -343,9 +336,7 @@ class PLOT(Policy):
         start = self._rng.bit_generator.state
         for net, trainer in zip(self._candidates, self._candidate_trainers, strict=True):
             self._rng.bit_generator.state = start
-            trainer.fit(
-                net, self._buffer.X, self._buffer.y, self._buffer.rows(), self.steps, self._rng
-            )
+            self._fit_base_like(net, trainer)
         # the candidate with the lowest out-of-sample loss (the first of equal ones)
         self._use(int(torch.argmin(self._l2_loss)))
 
