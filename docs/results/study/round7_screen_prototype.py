@@ -1,7 +1,10 @@
 """Round 7's scratch harness: PLOT with the margin measured on a second, Adam-L2 network.
 
 The screen was tried here, as a subclass registered under the name ``splot``, before it became
-PLOT's ``screen_weight_decay``. ``bench/plot_screen.py`` runs it with every option of its own:
+PLOT's ``screen_weight_decay``; the subclass had its own copy of the screen then, and now uses
+PLOT's and keeps only the pseudo-set rules PLOT does not have (the same records for ``splot``,
+``splot:margin=4:agree=true`` and the floor, Adult and Bank, seed 115, T = 300, and the same
+trap table). ``bench/plot_screen.py`` runs it with every option of its own:
 
     python docs/results/study/round7_screen_prototype.py --trap --policies splot:agree=true
     python docs/results/study/round7_screen_prototype.py --datasets adult,bank,mnist \
@@ -24,11 +27,10 @@ import torch
 from service.policies import ALGORITHMS, POLICIES
 from service.policies.base import Decisions
 from service.policies.plot import PLOT
-from service.policies.trainer import Trainer
 
 
 class ScreenedPLOT(PLOT):
-    """PLOT (AdamW base) whose pseudo set is decided on an Adam-L2 screen's logits."""
+    """PLOT (AdamW base) with its screen, and two pseudo-set rules PLOT does not have."""
 
     def __init__(
         self,
@@ -53,33 +55,14 @@ class ScreenedPLOT(PLOT):
             seed=seed,
             clone_steps=clone_steps,
             steps=steps,
-            screen_weight_decay=None,
+            screen_weight_decay=screen_weight_decay,
         )
-        self.screen_weight_decay = screen_weight_decay
         self.agree = agree
         self.floor = floor
-        self._screen = self._model.clone()
-        self._screen_trainer = Trainer(
-            lr=self.lr, batch_size=self.batch_size, weight_decay=screen_weight_decay
-        )
-
-    def _fit(self) -> None:
-        start = self._rng.bit_generator.state
-        self._screen_trainer.fit(
-            self._screen, self._buffer.X, self._buffer.y, self._buffer.rows(), self.steps,
-            self._rng,
-        )  # fmt: skip
-        self._rng.bit_generator.state = start
-        self._model_fit()
-
-    def _model_fit(self) -> None:
-        self._trainer.fit(
-            self._model, self._buffer.X, self._buffer.y, self._buffer.rows(), self.steps,
-            self._rng,
-        )  # fmt: skip
 
     def _decide(self, X: torch.Tensor) -> Decisions:
         base_logits = self._model.logits(X)
+        assert self._screen is not None  # PLOT's own screen, fitted as PLOT fits it
         screen_logits = self._screen.logits(X)
         coin = torch.from_numpy(self._rng.random(len(X)) < self.epsilon)
         rejects = (base_logits < 0) & (screen_logits < 0 if self.agree else True)
