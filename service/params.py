@@ -23,6 +23,7 @@ from service.core.config import Settings
 from service.core.errors import InvalidInput, Loc, Problem
 from service.encoding import FiniteNumber
 from service.policies import POLICIES, Policy, hyper_parameter_names, make_policy
+from service.policies.errors import ParameterError
 from service.policies.neural_linucb import NeuralLinUCB
 from service.policies.neuralucb import NeuralUCB
 from service.policies.plot import PLOT
@@ -149,8 +150,10 @@ def validate_params(
     domain (:data:`PARAM_DOMAINS`, :data:`PARAM_CHOICES`), or, for every parameter the cost
     depends on, a policy whose :func:`training_work` or :func:`checkpoint_numbers` on
     ``n_features`` inputs exceeds ``limits`` (None: the limits of the environment's
-    :class:`Settings`; no cost check without ``n_features``); and ``["body", "params"]`` for
-    what the policy's constructor itself refuses.
+    :class:`Settings`; no cost check without ``n_features``); for a rule the policy's
+    constructor checks across parameters (:class:`ParameterError`), each of the rule's
+    parameters that ``params`` sets; and ``["body", "params"]`` for anything else the
+    constructor refuses.
 
     Examples
     --------
@@ -199,6 +202,13 @@ def validate_params(
         _check_cost(algorithm, params, n_features, limits)
     try:
         make_policy(algorithm, 1, **params)
+    except ParameterError as error:
+        # a rule across parameters: name those of its fields the request set (the defaults
+        # alone pass every rule, so at least one of them was set)
+        named = [name for name in error.fields if name in params] or list(error.fields)
+        raise InvalidInput(
+            [Problem((*PARAMS_LOC, name), str(error), "invalid_parameters") for name in named]
+        ) from None
     except (ValueError, TypeError) as error:
         raise InvalidInput(Problem(PARAMS_LOC, str(error), "invalid_parameters")) from None
     return dict(params)

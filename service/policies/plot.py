@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from service.policies.base import Decisions, Policy
+from service.policies.errors import ParameterError
 from service.policies.network import MLP
 
 
@@ -254,11 +255,17 @@ class PLOT(Policy):
         if l2_score not in ("log_loss", "reward"):
             raise ValueError(f"l2_score must be 'log_loss' or 'reward', got {l2_score!r}")
         if l2_candidates > 1 and not weight_decay > 0:
-            raise ValueError("l2_candidates > 1 needs weight_decay > 0 (the ladder's unit)")
+            raise ParameterError(
+                "l2_candidates > 1 needs weight_decay > 0 (the ladder's unit)",
+                "l2_candidates",
+                "weight_decay",
+            )
         if l2_candidates > 2 and weight_decay * 10 ** (l2_candidates - 2) > 10:
-            raise ValueError(
+            raise ParameterError(
                 f"l2_candidates={l2_candidates} puts the ladder's top L2 "
-                f"{weight_decay * 10 ** (l2_candidates - 2):g} above 10"
+                f"{weight_decay * 10 ** (l2_candidates - 2):g} above 10",
+                "l2_candidates",
+                "weight_decay",
             )
         super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.epsilon = epsilon

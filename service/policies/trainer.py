@@ -23,6 +23,7 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 
+from service.policies.errors import ParameterError
 from service.policies.network import MLP
 
 # torch.optim.Adam(fused=True) and AdamW(fused=True) call these kernels; they are there on the
@@ -105,9 +106,13 @@ class Trainer:
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer must be one of {list(OPTIMIZERS)}, got {optimizer!r}")
         if optimizer == "adamw" and lr * (weight_decay + prior) > 1:
-            raise ValueError(
+            raise ParameterError(
                 f"with optimizer 'adamw', lr x (weight_decay + prior) must be <= 1, got "
-                f"{lr} x {weight_decay + prior:g}: a step would shrink the weights past zero"
+                f"{lr} x {weight_decay + prior:g}: a step would shrink the weights past zero",
+                "lr",
+                "weight_decay",
+                "prior",
+                "optimizer",
             )
         self.lr = lr
         self.batch_size = batch_size

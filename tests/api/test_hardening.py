@@ -125,15 +125,39 @@ def test_a_parameter_that_would_break_decide_is_refused_naming_it(client, algori
     assert client.get("/v1/policies/h").status_code == 404
 
 
-def test_a_decoupled_decay_that_would_flip_the_weights_is_refused(client):
+def test_a_decoupled_decay_that_would_flip_the_weights_is_refused_naming_what_was_set(client):
     # AdamW shrinks by (1 - lr lambda) each step: past 1 the weights change sign and blow up
     response = _create(client, "plot", {"optimizer": "adamw", "lr": 0.5, "weight_decay": 3.0})
     assert response.status_code == 422, response.text
-    assert _locs(response) == [("body", "params")]
+    # the rule's parameters that the request set (not prior, left at its default)
+    assert _locs(response) == [
+        ("body", "params", "lr"),
+        ("body", "params", "weight_decay"),
+        ("body", "params", "optimizer"),
+    ]
     assert "adamw" in response.json()["detail"][0]["msg"]
     assert client.get("/v1/policies/h").status_code == 404
+    # PLOT's default is AdamW: lr alone can break the rule, and is then the one named
+    response = _create(client, "plot", {"lr": 0.5, "weight_decay": 3.0, "prior": 0.0})
+    assert _locs(response)[0] == ("body", "params", "lr")
     good = {"optimizer": "adamw", "lr": 0.5, "weight_decay": 2.0}
     assert _create(client, "plot", good).status_code == 201
+
+
+@pytest.mark.parametrize(
+    ("params", "names"),
+    [
+        # inside its domain [1, 7], but at the default decay 0.1 the ladder would top at 100
+        ({"l2_candidates": 5}, ["l2_candidates"]),
+        ({"l2_candidates": 2, "weight_decay": 0.0}, ["l2_candidates", "weight_decay"]),
+    ],
+)
+def test_a_rule_across_parameters_names_the_ones_set(client, params, names):
+    response = _create(client, "plot", {**FAST, **params})
+    assert response.status_code == 422, response.text
+    assert _locs(response) == [("body", "params", name) for name in names]
+    assert {d["type"] for d in response.json()["detail"]} == {"invalid_parameters"}
+    assert client.get("/v1/policies/h").status_code == 404
 
 
 def _extremes(domain: Interval) -> list[float]:
@@ -149,7 +173,7 @@ _MODE["gamma"] = {"coin": "gap"}
 # extremes are tried under Adam's L2, which takes them
 _MODE["prior"] = {"optimizer": "adam"}
 # the L2 ladder tops at weight_decay x 10^(K-2) <= 10: its domain's K = 7 is for a decay of 1e-4
-# (PLOT refuses K = 7 at its default 0.1, a 422 at ["body", "params"])
+# (PLOT refuses K = 7 at its default 0.1, a 422 naming l2_candidates: tested above)
 _MODE["l2_candidates"] = {"weight_decay": 1e-4}
 _INTEGER = {"hidden", "batch_size", "steps", "clone_steps", "horizon", "seed"}
 
