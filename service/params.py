@@ -106,7 +106,7 @@ FAMILY_DOMAINS: dict[type[Policy], dict[str, Interval]] = {
 # The string hyper-parameters and their choices (the constructors refuse others too, but without
 # naming the parameter).
 PARAM_CHOICES: dict[str, tuple[str, ...]] = {
-    "decide_with": ("clone", "selected"),
+    "decide_with": ("clone", "selected", "band"),
     "weight_schedule": ("constant", "theorem"),
     "schedule": ("linear", "exponential"),
     "coin": ("constant", "decay", "gap"),

@@ -108,6 +108,13 @@ class PLOT(Policy):
     decide_with
         ``"clone"``: the clone decides the whole batch (Algorithm 1). ``"selected"``: the clone
         decides only the pseudo-labelled points and the base model the others (the authors' code).
+        ``"band"``: the clone decides the pseudo points and every base reject within the margin
+        (``f_theta_t(x) < 0`` and ``f_screen(x) >= -kappa``, coin or not), the base model the
+        others. Why: the clone's optimism spills past the pseudo points, and that spill is how
+        PLOT escapes a trap (a few pseudo-labelled repayers of an unseen cluster lift the whole
+        cluster); but it also reaches rejects the screen is sure of, where it lends to
+        defaulters (on MNIST, docs/RESULTS.md round 8), and base accepts, which it may turn down.
+        ``"band"`` keeps the spill where the margin says a loan is plausible.
     weight_schedule
         ``"constant"`` (``W_t = weight``) or ``"theorem"``: Theorem 1's
         ``W_t = max(4 sqrt(t ln(6 t^2 ln t / delta)), ((mu(tau)/2 + 1/4) A_t - D_t)
@@ -218,8 +225,10 @@ class PLOT(Policy):
         weight_decay: float = 0.1,
         optimizer: str = "adamw",
     ):
-        if decide_with not in ("clone", "selected"):
-            raise ValueError(f"decide_with must be 'clone' or 'selected', got {decide_with!r}")
+        if decide_with not in ("clone", "selected", "band"):
+            raise ValueError(
+                f"decide_with must be 'clone', 'selected' or 'band', got {decide_with!r}"
+            )
         if weight_schedule not in ("constant", "theorem"):
             raise ValueError(
                 f"weight_schedule must be 'constant' or 'theorem', got {weight_schedule!r}"
@@ -387,10 +396,16 @@ class PLOT(Policy):
             return Decisions.from_logits(base_logits, base_logits, pseudo)
         # 3. the clone, trained on D_t(R) plus the pseudo points with label 1 and weight W_t
         self._optimistic_model = self._optimistic_clone(X[pseudo])
-        # 4. decide with the clone (all of the batch, or only the pseudo points)
+        # 4. decide with the clone (all of the batch, only the pseudo points, or those and the
+        # base rejects within the margin)
         clone_logits = self._optimistic_model.logits(X)
         if self.decide_with == "selected":
             clone_logits = torch.where(pseudo, clone_logits, base_logits)
+        elif self.decide_with == "band":
+            plausible = base_logits < 0
+            if self.margin is not None:
+                plausible &= screen_logits >= -self.margin
+            clone_logits = torch.where(pseudo | plausible, clone_logits, base_logits)
         return Decisions.from_logits(base_logits, clone_logits, pseudo)
 
     def _width(self, X: torch.Tensor) -> torch.Tensor:

@@ -101,6 +101,38 @@ def test_selected_mode_lets_the_clone_decide_only_pseudo_points(two_blobs):
     assert any(d.pseudo_labelled.any() for d in history)
 
 
+def test_band_mode_lets_the_clone_decide_only_the_rejects_within_the_margin(two_blobs):
+    """decide_with="band": the clone decides the pseudo points and the base rejects whose screen
+    logit is within the margin; base accepts and the rejects beyond it keep the base model's."""
+    X, y = two_blobs
+    margin = 1.0
+    policy = PLOT(
+        3, epsilon=0.5, decide_with="band", margin=margin, seed=3, **SMALL, clone_steps=40
+    )
+    rng = np.random.default_rng(0)
+    spilled = held_back = 0
+    for t in range(10):
+        rows = rng.integers(0, len(X), size=32)
+        decisions = policy.decide(X[rows])
+        if t:
+            batch = torch.from_numpy(X[rows])
+            screen = policy._screen.logits(batch).numpy()
+            clone = torch.sigmoid(policy._optimistic_model.logits(batch)).numpy()
+            band = (decisions.p_base < 0.5) & (screen >= -margin)
+            clone_decides = decisions.pseudo_labelled | band
+            others = ~clone_decides
+            np.testing.assert_array_equal(decisions.p_decide[others], decisions.p_base[others])
+            np.testing.assert_allclose(decisions.p_decide[clone_decides], clone[clone_decides])
+            if decisions.pseudo_labelled.any():
+                lifted = band & ~decisions.pseudo_labelled
+                spilled += int((decisions.p_decide[lifted] != decisions.p_base[lifted]).sum())
+                held_back += int((others & (decisions.p_base < 0.5)).sum())
+        accepted = rows[decisions.accept]
+        policy.learn(X[accepted], y[accepted])
+    # the clone decided plausible rejects that were not pseudo points; the margin held some back
+    assert spilled > 0 and held_back > 0
+
+
 def test_optimism_raises_pseudo_points(two_blobs):
     """The clone, trained to call the pseudo points positive, rates them higher than the base."""
     X, y = two_blobs
