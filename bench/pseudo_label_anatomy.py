@@ -19,6 +19,15 @@ the pseudo-labelled applicants the null clone accepts: what the clone's extra tr
 to without the pseudo labels. A second table gives, among the applicants of those batches that
 were *not* pseudo-labelled, the share whose decision the clone and the null clone flip against
 the base model. The real clone minus the null clone is the effect of the pseudo labels.
+
+With ``--spill`` a third table counts the clone's *spill*: the applicants that were not
+pseudo-labelled but whose decision differs from the base model's (base rejects lent to, base
+accepts turned down), by true label and by where the margin puts them (a base reject is within
+it if ``f_screen(x) >= -kappa``, on the base logits without a screen). It is the measurement
+behind PLOT's ``decide_with="band"`` (docs/RESULTS.md, round 8):
+
+    python bench/pseudo_label_anatomy.py --dataset mnist --steps 1000 --seed 127 \
+        --policies plot,plot:decide_with=band --spill
 """
 
 from __future__ import annotations
@@ -76,11 +85,44 @@ def _share(values: np.ndarray, mask: np.ndarray) -> str:
     return f"{values[mask].mean():.2f}" if mask.any() else "-"
 
 
+@dataclass
+class Spill:
+    """Counts of the clone's decisions that differ from the base model's off the pseudo set:
+    ``counts[(flip, label, within the margin)]``."""
+
+    counts: dict[tuple[str, int, bool], int] = field(default_factory=dict)
+
+    def add(self, policy: PLOT, X: np.ndarray, decisions: Any, labels: np.ndarray) -> None:
+        features = torch.as_tensor(X, dtype=torch.float32)
+        screen = policy._model if policy._screen is None else policy._screen
+        margin = np.inf if policy.margin is None else policy.margin
+        within = screen.logits(features).numpy() >= -margin
+        base_accept = decisions.p_base >= 0.5
+        others = ~decisions.pseudo_labelled
+        for flip, mask in (
+            ("base reject lent to", others & ~base_accept & decisions.accept),
+            ("base accept turned down", others & base_accept & ~decisions.accept),
+        ):
+            for label, inside in itertools.product((1, 0), (True, False)):
+                key = (flip, label, inside)
+                hits = int((mask & (labels == label) & (within == inside)).sum())
+                self.counts[key] = self.counts.get(key, 0) + hits
+
+    def rows(self, spec: str) -> list[str]:
+        lines = []
+        for flip in ("base reject lent to", "base accept turned down"):
+            for label, name in ((1, "repayers"), (0, "defaulters")):
+                inside, beyond = self.counts[(flip, label, True)], self.counts[(flip, label, False)]
+                lines.append(f"| {spec} | {flip} | {name} | {inside} | {beyond} |")
+        return lines
+
+
 def anatomy(
     spec: str, dataset_name: str, steps: int, seed: int, null_clone: bool = False
-) -> tuple[list[str], list[str]]:
-    """The table's rows for one policy spec (``algorithm[:name=value...]``), and with
-    ``null_clone`` the row of the flip table (else an empty list)."""
+) -> tuple[list[str], list[str], list[str]]:
+    """The table's rows for one policy spec (``algorithm[:name=value...]``), with
+    ``null_clone`` the row of the flip table and, for a PLOT policy, the rows of the spill table
+    (empty lists where there are none)."""
     dataset = load_dataset(dataset_name)
     algorithm, params = parse_policy(spec, {})
     policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
@@ -89,6 +131,7 @@ def anatomy(
         if not isinstance(policy, PLOT):
             raise SystemExit(f"--null-clone needs a PLOT policy, got {spec!r}")
         probe = NullClone(policy)
+    spill = Spill() if isinstance(policy, PLOT) else None
     rng = np.random.default_rng(seed)
     logits, labels, accepted, null_accepted = [], [], [], []
     flips_clone, flips_null = [], []
@@ -111,6 +154,8 @@ def anatomy(
                 null_accepted.append(null_accept[pseudo])
                 flips_clone.append((decisions.accept != base_accept)[~pseudo])
                 flips_null.append((null_accept != base_accept)[~pseudo])
+        if spill is not None and policy.model_version > 0:
+            spill.add(policy, X, decisions, dataset.y[rows])  # type: ignore[arg-type]
         policy.learn(X[decisions.accept], dataset.y[rows][decisions.accept])
     f, y, a = (np.concatenate(v) if v else np.empty(0) for v in (logits, labels, accepted))
     n = np.concatenate(null_accepted) if null_accepted else np.empty(0)
@@ -124,6 +169,7 @@ def anatomy(
                 cell += f" | {_share(n, inside)}"
             cells.append(cell)
         lines.append(f"| {spec} | [{low:g}, {high:g}) | {' | '.join(cells)} |")
+    spilled = [] if spill is None else spill.rows(spec)
     if null_clone:
         cells = [
             f"{int((y == label).sum())} | {_share(a, y == label)} | {_share(n, y == label)}"
@@ -133,13 +179,13 @@ def anatomy(
         fc, fn = (np.concatenate(v) if v else np.empty(0) for v in (flips_clone, flips_null))
         every = np.ones(len(fc), bool)
         flips = [f"| {spec} | {len(fc)} | {_share(fc, every)} | {_share(fn, every)} |"]
-        return lines, flips
+        return lines, flips, spilled
     rates = [a[y == label].mean() if (y == label).any() else float("nan") for label in (1, 0)]
     lines.append(
         f"| {spec} | all | {int((y == 1).sum())} | {rates[0]:.2f} | "
         f"{int((y == 0).sum())} | {rates[1]:.2f} |"
     )
-    return lines, []
+    return lines, [], spilled
 
 
 def main() -> None:
@@ -153,6 +199,11 @@ def main() -> None:
         action="store_true",
         help="also the share a null clone (same base and budget, no pseudo rows) accepts",
     )
+    parser.add_argument(
+        "--spill",
+        action="store_true",
+        help="also the clone's decisions off the pseudo set that differ from the base model's",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"{args.dataset}, T = {args.steps}, seed {args.seed}: pseudo-labelled applicants")
@@ -165,11 +216,12 @@ def main() -> None:
     else:
         print("| policy | base logit | repayers | accepted | defaulters | accepted |")
         print("|---|---|---|---|---|---|")
-    flip_rows = []
+    flip_rows, spill_rows = [], []
     for spec in args.policies.split(","):
-        lines, flips = anatomy(spec, args.dataset, args.steps, args.seed, args.null_clone)
+        lines, flips, spilled = anatomy(spec, args.dataset, args.steps, args.seed, args.null_clone)
         print("\n".join(lines), flush=True)
         flip_rows += flips
+        spill_rows += spilled
     if args.null_clone:
         print()
         print("Applicants not pseudo-labelled, in batches with pseudo points: decision flipped")
@@ -177,6 +229,13 @@ def main() -> None:
         print("| policy | applicants | by the clone | by the null clone |")
         print("|---|---|---|---|")
         print("\n".join(flip_rows))
+    if args.spill:
+        print()
+        print("Applicants not pseudo-labelled whose decision differs from the base model's (the")
+        print("clone's spill), by where the margin puts them (batches after the first)")
+        print("| policy | flip | label | within the margin | beyond it |")
+        print("|---|---|---|---|---|")
+        print("\n".join(spill_rows))
 
 
 if __name__ == "__main__":
