@@ -24,7 +24,8 @@ class PLOT(Policy):
     2. pseudo set ``B~_t = {x_j : q_j = 1 and -kappa <= f_theta_t(x_j) < 0}`` (coin and base
        rejects, within a margin ``kappa`` of the boundary in logit space; ``kappa = inf`` is the
        paper; with a screen ``s_t`` the margin is on its logits, ``-kappa <= f_s_t(x_j) < 0``,
-       and ``f_theta_t(x_j) < 0``; with ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
+       and ``f_theta_t(x_j) < 0``, or only ``f_s_t(x_j) >= -kappa`` if ``screen_must_reject``
+       is False; with ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
 
            L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
@@ -77,6 +78,13 @@ class PLOT(Policy):
         unseen repayers) far below the boundary, out of any fixed margin; Adam's L2 keeps a
         network's logits moderate where data are few, so on the screen they stay within reach
         (docs/RESULTS.md, round 7). One more base fit per decide.
+    screen_must_reject
+        With a screen: True, a base reject is pseudo-labelled only if the screen rejects it too
+        (within the margin); False, also if the screen would lend to it, ``f_screen(x) >= 0``:
+        the applicants the two networks disagree about. Why False: where PLOT stalls on Bank
+        (docs/RESULTS.md, round 8) its AdamW base model rejects almost everyone, while the
+        screen would lend to more of the base's rejects than the policy lends to at all; with
+        True no coin can ever reach them. No effect without a screen.
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -206,6 +214,7 @@ class PLOT(Policy):
         decide_with: str = "clone",
         margin: float | None = 4.0,
         screen_weight_decay: float | None = 1e-4,
+        screen_must_reject: bool = True,
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",
@@ -284,6 +293,7 @@ class PLOT(Policy):
         self.decide_with = decide_with
         self.margin = margin
         self.screen_weight_decay = screen_weight_decay
+        self.screen_must_reject = screen_must_reject
         self.clone_weight_decay = clone_weight_decay
         self.clone_anchor = clone_anchor
         self.weight_schedule = weight_schedule
@@ -384,9 +394,11 @@ class PLOT(Policy):
         base_logits = self._model.logits(X)
         coin = torch.from_numpy(self._rng.random(len(X)) < self._coin_probability(base_logits))
         # 2. pseudo set: coin-selected base rejects (within the margin of the boundary, on the
-        # screen's logits if there is a screen, which must reject them too)
+        # screen's logits if there is a screen, which may have to reject them too)
         screen_logits = base_logits if self._screen is None else self._screen.logits(X)
-        pseudo = coin & (base_logits < 0) & (screen_logits < 0)
+        pseudo = coin & (base_logits < 0)
+        if self.screen_must_reject:
+            pseudo &= screen_logits < 0
         if self.margin is not None:
             pseudo &= screen_logits >= -self.margin
         if self.nu is not None:

@@ -470,17 +470,20 @@ def test_a_screen_trained_as_the_base_model_is_the_base_model():
     assert plain._rng.bit_generator.state == screened._rng.bit_generator.state
 
 
-def test_the_margin_is_measured_on_the_screen_which_must_reject_too():
+@pytest.mark.parametrize("must_reject", [True, False])
+def test_the_margin_is_measured_on_the_screen_which_must_reject_too(must_reject):
     """With a screen, a coin-selected base reject is pseudo-labelled iff the screen rejects it
-    within the margin, ``-kappa <= f_screen(x) < 0``: a confident base model (AdamW, no decay)
-    and a heavily regularised screen (Adam, L2 0.3) disagree about who is within the margin, and
-    the pseudo set follows the screen. The screen trains with Adam's coupled L2, whatever the
-    base model's optimizer."""
+    within the margin, ``-kappa <= f_screen(x) < 0`` (``screen_must_reject=False``: iff
+    ``f_screen(x) >= -kappa``, the rejects the screen would lend to included): a confident base
+    model (AdamW, no decay) and a heavily regularised screen (Adam, L2 0.3) disagree about who is
+    within the margin, and the pseudo set follows the screen. The screen trains with Adam's
+    coupled L2, whatever the base model's optimizer."""
     rng = np.random.default_rng(5)
     X = torch.from_numpy(rng.normal(3.0, 3.0, (200, 2)).astype(np.float32))
     policy = PLOT(
         2, seed=2, hidden=8, steps=200, clone_steps=5, epsilon=1.0, margin=0.5,
         optimizer="adamw", weight_decay=0.0, screen_weight_decay=0.3,
+        screen_must_reject=must_reject,
     )  # fmt: skip
     assert policy._screen_trainer is not None
     assert policy._screen_trainer.optimizer == "adam"
@@ -489,10 +492,14 @@ def test_the_margin_is_measured_on_the_screen_which_must_reject_too():
     X = X[100:]
     decisions = policy.decide(X)
     base, screen = policy._model.logits(X), policy._screen.logits(X)
-    expected = (base < 0) & (screen < 0) & (screen >= -0.5)
+    expected = (base < 0) & (screen >= -0.5)
+    if must_reject:
+        expected &= screen < 0
     on_base = (base < 0) & (base >= -0.5)
     assert expected.any() and not torch.equal(expected, on_base)
-    assert ((base < 0) & (screen >= 0)).any()  # base rejects the screen would lend to: left out
+    # base rejects the screen would lend to: left out only if the screen must reject
+    disagree = (base < 0) & (screen >= 0)
+    assert disagree.any() and bool((expected & disagree).any()) is not must_reject
     np.testing.assert_array_equal(decisions.pseudo_labelled, expected.numpy())
 
 
