@@ -393,14 +393,11 @@ class PLOT(Policy):
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
         base_logits = self._model.logits(X)
         coin = torch.from_numpy(self._rng.random(len(X)) < self._coin_probability(base_logits))
-        # 2. pseudo set: coin-selected base rejects (within the margin of the boundary, on the
-        # screen's logits if there is a screen, which may have to reject them too)
+        # 2. pseudo set: coin-selected base rejects within the margin
         screen_logits = base_logits if self._screen is None else self._screen.logits(X)
-        pseudo = coin & (base_logits < 0)
+        pseudo = coin & self._plausible_rejects(base_logits, screen_logits)
         if self.screen_must_reject:
             pseudo &= screen_logits < 0
-        if self.margin is not None:
-            pseudo &= screen_logits >= -self.margin
         if self.nu is not None:
             pseudo &= base_logits + self.nu * self._width(X) >= 0
         if not pseudo.any():  # the clone of an empty pseudo set is the base model
@@ -409,16 +406,22 @@ class PLOT(Policy):
         # 3. the clone, trained on D_t(R) plus the pseudo points with label 1 and weight W_t
         self._optimistic_model = self._optimistic_clone(X[pseudo])
         # 4. decide with the clone (all of the batch, only the pseudo points, or those and the
-        # base rejects within the margin)
+        # plausible rejects: decide_with)
         clone_logits = self._optimistic_model.logits(X)
-        if self.decide_with == "selected":
-            clone_logits = torch.where(pseudo, clone_logits, base_logits)
-        elif self.decide_with == "band":
-            plausible = base_logits < 0
-            if self.margin is not None:
-                plausible &= screen_logits >= -self.margin
-            clone_logits = torch.where(pseudo | plausible, clone_logits, base_logits)
+        if self.decide_with != "clone":
+            by_clone = pseudo
+            if self.decide_with == "band":
+                by_clone = pseudo | self._plausible_rejects(base_logits, screen_logits)
+            clone_logits = torch.where(by_clone, clone_logits, base_logits)
         return Decisions.from_logits(base_logits, clone_logits, pseudo)
+
+    def _plausible_rejects(
+        self, base_logits: torch.Tensor, screen_logits: torch.Tensor
+    ) -> torch.Tensor:
+        """Base rejects within the margin on the screen's logits (the base model's without a
+        screen), ``f_theta_t(x) < 0`` and ``f_screen(x) >= -kappa``."""
+        rejects = base_logits < 0
+        return rejects if self.margin is None else rejects & (screen_logits >= -self.margin)
 
     def _width(self, X: torch.Tensor) -> torch.Tensor:
         """NeuralUCB's width ``w(x)`` of each row under the design ``Z``."""
