@@ -11,6 +11,7 @@ import os
 import sqlite3
 import threading
 import time
+import typing
 from pathlib import Path
 
 import httpx
@@ -84,7 +85,10 @@ def test_the_defaults_admit_the_policies_of_the_docs(client):
 def test_every_hyper_parameter_of_every_policy_has_a_domain():
     typed = {"seed"}  # an int like the others, listed to make the point that none is left out
     for algorithm in POLICIES:
+        hints = typing.get_type_hints(POLICIES[algorithm].__init__)
         for name in hyper_parameter_names(algorithm):
+            if hints.get(name) is bool:  # its type is its domain: strict JSON true or false
+                continue
             assert name in PARAM_DOMAINS or name in PARAM_CHOICES or name in typed, (
                 f"{algorithm}.{name} has no domain in service.params"
             )
@@ -110,6 +114,8 @@ BROKEN = [
     ("egreedy", {"horizon": 10**30}, "horizon"),
     ("egreedy", {"schedule": "cubic"}, "schedule"),
     ("plot", {"decide_with": "nobody"}, "decide_with"),
+    ("plot", {"screen_must_reject": "no"}, "screen_must_reject"),
+    ("plot", {"screen_must_reject": 0}, "screen_must_reject"),
     ("greedy", {"optimizer": "sgd"}, "optimizer"),
     ("plot", {"seed": -1}, "seed"),
     ("plot", {"seed": 2**64}, "seed"),
