@@ -33,11 +33,12 @@ QUANTILES = (5, 25, 50, 75, 95)
 def record_candidates(policy: PLOT, labels_of: dict[bytes, int], out: list[tuple]) -> None:
     """Wrap ``policy._decide`` to append ``(label, base, screen, distance)`` per candidate."""
     decide = policy._decide
-    assert policy._screen is not None and policy.margin is not None
+    assert policy._screen is not None
 
     def traced(X: torch.Tensor) -> Any:
         base, screen = policy._model.logits(X), policy._screen.logits(X)  # type: ignore[union-attr]
-        candidate = (base < 0) & (screen < 0) & (screen >= -policy.margin)  # type: ignore[operator]
+        # the pseudo set's own rule, before the coin
+        candidate = policy._plausible_rejects(base, screen) & (screen < 0)
         if candidate.any() and policy._buffer.n:
             distance = torch.cdist(X[candidate], policy._buffer.labelled_X).min(1).values
             for x, b, s, d in zip(
