@@ -184,16 +184,22 @@ class Policy(ABC):
         self._n_decided = 0
 
     def _trainer_with(
-        self, weight_decay: float, prior: float = 0.0, optimizer: str | None = None
+        self,
+        weight_decay: float,
+        prior: float = 0.0,
+        optimizer: str | None = None,
+        decay_name: str = "weight_decay",
     ) -> Trainer:
         """A trainer with this policy's learning rate and minibatch, and this decay (and prior,
-        and optimizer: the policy's own unless given)."""
+        and optimizer: the policy's own unless given); ``decay_name`` is the hyper-parameter
+        the decay comes from, so that a refusal names it."""
         return Trainer(
             lr=self.lr,
             batch_size=self.batch_size,
             weight_decay=weight_decay,
             prior=prior,
             optimizer=self.optimizer if optimizer is None else optimizer,
+            decay_name=decay_name,
         )
 
     # -- the interface -----------------------------------------------------------------------

@@ -322,7 +322,7 @@ class PLOT(Policy):
         self._clone_trainer = (
             self._trainer
             if clone_weight_decay is None
-            else self._trainer_with(clone_weight_decay, prior)
+            else self._trainer_with(clone_weight_decay, prior, decay_name="clone_weight_decay")
         )
         # prequential selection of the base model's L2 (l2_candidates > 1): the candidates, from
         # the same initial weights, their trainers, and each one's cumulative out-of-sample

@@ -69,6 +69,9 @@ class Trainer:
         call so that its minibatch estimate is the loss above, is an L2 of ``lambda / n``: each
         call adds ``lambda / len(rows)`` to ``weight_decay``. Strong while the rows are few,
         fading as they accumulate.
+    decay_name
+        The caller's name for ``weight_decay`` (PLOT's clone: ``"clone_weight_decay"``), the
+        field a refusal of AdamW's rule names (:class:`~service.policies.errors.ParameterError`).
 
     A call may also pull the weights toward a fixed point ``theta_0`` instead of toward zero
     (``fit(..., anchor=theta_0, anchor_weight=mu)``): the proximal term
@@ -102,6 +105,7 @@ class Trainer:
         weight_decay: float = 0.0,
         prior: float = 0.0,
         optimizer: str = "adam",
+        decay_name: str = "weight_decay",
     ):
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer must be one of {list(OPTIMIZERS)}, got {optimizer!r}")
@@ -110,7 +114,7 @@ class Trainer:
                 f"with optimizer 'adamw', lr x (weight_decay + prior) must be <= 1, got "
                 f"{lr} x {weight_decay + prior:g}: a step would shrink the weights past zero",
                 "lr",
-                "weight_decay",
+                decay_name,
                 "prior",
                 "optimizer",
             )

@@ -146,6 +146,10 @@ def test_a_decoupled_decay_that_would_flip_the_weights_is_refused_naming_what_wa
     # PLOT's default is AdamW: lr alone can break the rule, and is then the one named
     response = _create(client, "plot", {"lr": 0.5, "weight_decay": 3.0, "prior": 0.0})
     assert _locs(response)[0] == ("body", "params", "lr")
+    # the clone's own decay breaks it: the clone's parameter is named, not the base model's
+    response = _create(client, "plot", {"lr": 0.5, "weight_decay": 2.0, "clone_weight_decay": 3.0})
+    assert _locs(response) == [("body", "params", "lr"), ("body", "params", "clone_weight_decay")]
+    assert client.get("/v1/policies/h").status_code == 404
     good = {"optimizer": "adamw", "lr": 0.5, "weight_decay": 2.0}
     assert _create(client, "plot", good).status_code == 201
 
