@@ -121,8 +121,9 @@ def trap(specs: list[str]) -> str:
     return "\n".join(lines)
 
 
-def table(records: list[dict[str, Any]]) -> str:
-    """Markdown: mean ± std of reward over seeds, and the pooled pseudo-label acceptance."""
+def table(records: list[dict[str, Any]], stall: float | None = None) -> str:
+    """Markdown: mean ± std of reward over seeds, and the pooled pseudo-label acceptance; with
+    ``stall``, also how many seeds ended below it and the lowest seed's reward."""
     cells: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for record in records:
         cells[(record["dataset"], record.get("start", "cold"), record["policy"])].append(record)
@@ -131,6 +132,8 @@ def table(records: list[dict[str, Any]]) -> str:
         "| P(acc \\| pseudo, y=1) | P(acc \\| pseudo, y=0) | ratio |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
+    if stall is not None:
+        lines = [lines[0] + f" below {stall:g} | lowest (seed) |", lines[1] + "---|---|"]
     for (dataset, start, policy), runs in sorted(cells.items()):
         reward = np.array([r["reward"] for r in runs])
         accepted = np.zeros(2)
@@ -148,6 +151,11 @@ def table(records: list[dict[str, Any]]) -> str:
             f"{reward.std():.0f} | {np.mean([r['accept_rate'] for r in runs]):.3f} | "
             f"{seen[0]:.0f} / {seen[1]:.0f} | " + " | ".join(fmt) + " |"
         )
+        if stall is not None:
+            lowest = min(runs, key=lambda r: r["reward"])
+            lines[-1] += (
+                f" {int((reward < stall).sum())} | {lowest['reward']:.0f} ({lowest['seed']}) |"
+            )
     return "\n".join(lines)
 
 
@@ -162,6 +170,9 @@ def main() -> None:
     parser.add_argument("--out", default="runs/screen.jsonl")
     parser.add_argument("--table", help="only print the table of these comma-separated JSONL")
     parser.add_argument("--trap", action="store_true", help="only run the XOR trap (seeds 0-4)")
+    parser.add_argument(
+        "--stall", type=float, help="also count the seeds whose reward ended below this"
+    )
     args = parser.parse_args()
     if args.trap:
         print(trap(args.policies.split(",")))
@@ -173,7 +184,7 @@ def main() -> None:
             for line in Path(path).read_text().splitlines()
             if line.strip()
         ]
-        print(table(records))
+        print(table(records, args.stall))
         return
     jobs: list[Job] = [
         (dataset, spec, int(seed), args.steps, args.start)
@@ -189,7 +200,7 @@ def main() -> None:
             records.append(record)
             sink.write(json.dumps(record) + "\n")
             sink.flush()
-    print(table(records))
+    print(table(records, args.stall))
 
 
 if __name__ == "__main__":
