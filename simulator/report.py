@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import textwrap
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -300,30 +301,64 @@ def plot_curves(records: list[dict[str, Any]], path: Path, key: str, ylabel: str
     plt.close(fig)
 
 
+def pseudo_label_groups(
+    records: list[dict[str, Any]],
+) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """The runs of :func:`group_runs` whose policy pseudo-labelled anything (PLOT's; the other
+    policies' records carry all-zero curves, which are no figure).
+
+    Examples
+    --------
+    >>> base = {"seed": 0, "start": "cold", "pseudo_labelled_neg": 0}
+    >>> records = [{**base, "dataset": "a", "policy": "greedy", "pseudo_labelled_pos": 0},
+    ...            {**base, "dataset": "a", "policy": "plot", "pseudo_labelled_pos": 3}]
+    >>> list(pseudo_label_groups(records))
+    [('a', 'plot')]
+    """
+    return {
+        key: runs
+        for key, runs in group_runs(records).items()
+        if any(r.get("pseudo_labelled_pos", 0) + r.get("pseudo_labelled_neg", 0) for r in runs)
+    }
+
+
 def plot_pseudo_labels(records: list[dict[str, Any]], path: Path) -> None:
     """For PLOT runs: cumulative acceptance of pseudo-labelled points with y=1 and y=0 (Fig. 1,
-    bottom). Nothing is drawn when no run pseudo-labelled anything."""
-    groups = {
-        k: v for k, v in group_runs(records).items() if any(r["pseudo_accept_curve_pos"] for r in v)
-    }
+    bottom), a row per data set and a column per policy. Nothing is drawn when no run
+    pseudo-labelled anything."""
+    groups = pseudo_label_groups(records)
     if not groups:
         return
-    fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.5), squeeze=False)
-    for ax, ((dataset, policy), runs) in zip(axes[0], groups.items(), strict=True):
-        for key, name in (("pseudo_accept_curve_pos", "y=1"), ("pseudo_accept_curve_neg", "y=0")):
-            length = min(len(r[key]) for r in runs)
-            curves = np.array([r[key][:length] for r in runs])
-            t = 10 * np.arange(1, length + 1)
-            mean, std = curves.mean(0), curves.std(0)
-            ax.plot(t, mean, label=f"pseudo-labelled, {name}")
-            ax.fill_between(t, mean - std, mean + std, alpha=0.2)
-        ax.set(
-            title=f"{dataset}: {policy}",
-            xlabel="batch",
-            ylabel="P(accept), cumulative",
-            ylim=(0, 1.02),
-        )
-        ax.legend(fontsize=7)
+    datasets = list(dict.fromkeys(d for d, _ in groups))
+    policies = list(dict.fromkeys(p for _, p in groups))
+    fig, axes = plt.subplots(
+        len(datasets),
+        len(policies),
+        figsize=(4 * len(policies), 3.2 * len(datasets)),
+        squeeze=False,
+    )
+    for row, dataset in enumerate(datasets):
+        for col, policy in enumerate(policies):
+            ax = axes[row][col]
+            runs = groups.get((dataset, policy))
+            if runs is None:  # this policy did not run (or pseudo-label) on this data set
+                ax.set_axis_off()
+                continue
+            for key, name in (
+                ("pseudo_accept_curve_pos", "y=1"),
+                ("pseudo_accept_curve_neg", "y=0"),
+            ):
+                length = min(len(r[key]) for r in runs)
+                curves = np.array([r[key][:length] for r in runs])
+                t = 10 * np.arange(1, length + 1)
+                mean, std = curves.mean(0), curves.std(0)
+                ax.plot(t, mean, label=f"pseudo-labelled, {name}")
+                ax.fill_between(t, mean - std, mean + std, alpha=0.2)
+            # a grid's policy specs are long: wrapped, small
+            title = "\n".join(textwrap.wrap(f"{dataset}: {policy}", 44))
+            ax.set_title(title, fontsize=7)
+            ax.set(xlabel="batch", ylabel="P(accept), cumulative", ylim=(0, 1.02))
+            ax.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -73,3 +73,21 @@ def test_the_ratio_is_undefined_without_both_labels():
     records = [_record(0, pseudo_labelled_neg=0, pseudo_accept_rate_neg=None)]
     header = [c.strip() for c in summary_table(records).splitlines()[0].split("|")[1:-1]]
     assert _rows(summary_table(records))[0][header.index("ratio")] == "-"
+
+
+def test_the_pseudo_label_figure_has_a_panel_per_plot_run_only(tmp_path: Path):
+    """A row per data set and a column per policy that pseudo-labelled anything: greedy's
+    all-zero curves get no panel (they once took most of a grid's very wide figure)."""
+    from PIL import Image
+
+    curve = {"pseudo_accept_curve_pos": [1.0, 0.5], "pseudo_accept_curve_neg": [1.0, 0.2]}
+    nothing = {"pseudo_labelled_pos": 0, "pseudo_labelled_neg": 0}
+    records = [
+        _record(seed, dataset=dataset, **curve) for dataset in ("adult", "bank") for seed in (0, 1)
+    ] + [
+        _record(0, dataset=dataset, policy="greedy", algorithm="greedy", **{**curve, **nothing})
+        for dataset in ("adult", "bank")
+    ]
+    write_report(records, tmp_path, "t", "cmd")
+    # 4 x 3.2 inches per panel at 110 dpi: one column (plot), two rows (adult, bank)
+    assert Image.open(tmp_path / "pseudo_labels.png").size == (440, 704)
