@@ -95,7 +95,7 @@ soak: $(DEV) test-deps
 
 ## The grid of docs/RESULTS.md: every policy on Adult, Bank and MNIST, T = 2000, B = 32, seeds
 ## 0-4, from an accept-all first batch (cold) and from an incumbent's loan book; VW needs [dev].
-GRID_POLICIES ?= greedy,greedy:optimizer=adamw:weight_decay=0.1,egreedy,neuralucb:nu=4,neural_linucb:alpha=4,vw_squarecb,vw_epsilon,plot_paper,plot
+GRID_POLICIES ?= greedy,greedy:optimizer=adamw:weight_decay=0.1,egreedy,neuralucb:nu=4,neuralucb:nu=0.1:optimizer=adamw:weight_decay=0.1,neural_linucb:alpha=4,vw_squarecb,vw_epsilon,plot_paper,plot
 GRID_ARGS     := --datasets adult,bank,mnist --seeds 5 --steps 2000 --batch 32
 grid: $(DEV)
 	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) --out runs/grid
