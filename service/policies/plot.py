@@ -84,7 +84,9 @@ class PLOT(Policy):
         the applicants the two networks disagree about. Why False: where PLOT stalls on Bank
         (docs/RESULTS.md, round 8) its AdamW base model rejects almost everyone, while the
         screen would lend to more of the base's rejects than the policy lends to at all; with
-        True no coin can ever reach them. No effect without a screen.
+        True no coin can ever reach them. No effect without a screen. Off by default: it
+        removed the stalls in rounds 8 and 9 but failed both confirmations (round 9: 1.2%
+        less on Adult than the default).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
