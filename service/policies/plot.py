@@ -395,13 +395,9 @@ class PLOT(Policy):
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
         base_logits = self._model.logits(X)
         coin = torch.from_numpy(self._rng.random(len(X)) < self._coin_probability(base_logits))
-        # 2. pseudo set: coin-selected base rejects within the margin
+        # 2. pseudo set: the coin-selected candidates (base rejects within the margin)
         screen_logits = base_logits if self._screen is None else self._screen.logits(X)
-        pseudo = coin & self._plausible_rejects(base_logits, screen_logits)
-        if self.screen_must_reject:
-            pseudo &= screen_logits < 0
-        if self.nu is not None:
-            pseudo &= base_logits + self.nu * self._width(X) >= 0
+        pseudo = coin & self._pseudo_candidates(X, base_logits, screen_logits)
         if not pseudo.any():  # the clone of an empty pseudo set is the base model
             self._optimistic_model = self._model
             return Decisions.from_logits(base_logits, base_logits, pseudo)
@@ -416,6 +412,19 @@ class PLOT(Policy):
                 by_clone = pseudo | self._plausible_rejects(base_logits, screen_logits)
             clone_logits = torch.where(by_clone, clone_logits, base_logits)
         return Decisions.from_logits(base_logits, clone_logits, pseudo)
+
+    def _pseudo_candidates(
+        self, X: torch.Tensor, base_logits: torch.Tensor, screen_logits: torch.Tensor
+    ) -> torch.Tensor:
+        """The rows the coin may pseudo-label (step 2 before the coin): the plausible rejects,
+        which the screen rejects too if ``screen_must_reject``, and within ``nu`` widths of the
+        boundary if ``nu`` is set."""
+        candidates = self._plausible_rejects(base_logits, screen_logits)
+        if self.screen_must_reject:
+            candidates &= screen_logits < 0
+        if self.nu is not None:
+            candidates &= base_logits + self.nu * self._width(X) >= 0
+        return candidates
 
     def _plausible_rejects(
         self, base_logits: torch.Tensor, screen_logits: torch.Tensor

@@ -38,7 +38,7 @@ def record_candidates(policy: PLOT, labels_of: dict[bytes, int], out: list[tuple
     def traced(X: torch.Tensor) -> Any:
         base, screen = policy._model.logits(X), policy._screen.logits(X)  # type: ignore[union-attr]
         # the pseudo set's own rule, before the coin
-        candidate = policy._plausible_rejects(base, screen) & (screen < 0)
+        candidate = policy._pseudo_candidates(X, base, screen)
         if candidate.any() and policy._buffer.n:
             distance = torch.cdist(X[candidate], policy._buffer.labelled_X).min(1).values
             for x, b, s, d in zip(

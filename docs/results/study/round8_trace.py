@@ -45,8 +45,8 @@ def trace(dataset_name: str, spec: str, seed: int, steps: int) -> list[dict[str,
             features = policy._as_features(X)
             base, on_screen = policy._model.logits(features), screen.logits(features)
             rejects = base < 0
-            plausible = policy._plausible_rejects(base, on_screen)  # type: ignore[attr-defined]
-            row["candidates"] = int((plausible & (on_screen < 0)).sum())
+            candidates = policy._pseudo_candidates(features, base, on_screen)  # type: ignore[attr-defined]
+            row["candidates"] = int(candidates.sum())
             row["screen_lends"] = int((rejects & (on_screen >= 0)).sum())
         rows.append(row)
         return decisions
