@@ -287,13 +287,10 @@ def plot_curves(records: list[dict[str, Any]], path: Path, key: str, ylabel: str
             runs = [r for r in runs if key in r]  # records of older versions may lack a curve
             if d != dataset or not runs:
                 continue
-            length = min(len(r[key]) for r in runs)
-            curves = np.array([r[key][:length] for r in runs])
-            mean, std = curves.mean(0), curves.std(0)
-            t = np.arange(1, length + 1)
             width = 2 if runs[0]["algorithm"].startswith("plot") else 1
-            (handles[policy],) = ax.plot(t, mean, label=policy, lw=width, color=colour[policy])
-            ax.fill_between(t, mean - std, mean + std, alpha=0.2, color=colour[policy])
+            handles[policy] = _mean_band(
+                ax, runs, key, label=policy, lw=width, color=colour[policy]
+            )
         ax.set(title=dataset, xlabel="batch", ylabel=ylabel)
     fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=2, fontsize=7)
     fig.tight_layout(rect=(0, (0.2 * legend_rows + 0.1) / height, 1, 1))
@@ -322,6 +319,20 @@ def pseudo_label_groups(
     }
 
 
+def _mean_band(ax: Any, runs: list[dict[str, Any]], key: str, every: int = 1, **line: Any) -> Any:
+    """Draw the runs' ``key`` curves (a point every ``every`` batches, cut to the shortest) as
+    their mean, with ±1 std shaded; returns the mean's line."""
+    length = min(len(r[key]) for r in runs)
+    curves = np.array([r[key][:length] for r in runs])
+    mean, std = curves.mean(0), curves.std(0)
+    t = every * np.arange(1, length + 1)
+    (mean_line,) = ax.plot(t, mean, **line)
+    # without a colour, matplotlib gives the band the next fill colour, which matches the line's
+    shade = {"color": line["color"]} if "color" in line else {}
+    ax.fill_between(t, mean - std, mean + std, alpha=0.2, **shade)
+    return mean_line
+
+
 def plot_pseudo_labels(records: list[dict[str, Any]], path: Path) -> None:
     """For PLOT runs: cumulative acceptance of pseudo-labelled points with y=1 and y=0 (Fig. 1,
     bottom), a row per data set and a column per policy. Nothing is drawn when no run
@@ -348,12 +359,8 @@ def plot_pseudo_labels(records: list[dict[str, Any]], path: Path) -> None:
                 ("pseudo_accept_curve_pos", "y=1"),
                 ("pseudo_accept_curve_neg", "y=0"),
             ):
-                length = min(len(r[key]) for r in runs)
-                curves = np.array([r[key][:length] for r in runs])
-                t = 10 * np.arange(1, length + 1)
-                mean, std = curves.mean(0), curves.std(0)
-                ax.plot(t, mean, label=f"pseudo-labelled, {name}")
-                ax.fill_between(t, mean - std, mean + std, alpha=0.2)
+                # these curves have a point every 10 batches
+                _mean_band(ax, runs, key, every=10, label=f"pseudo-labelled, {name}")
             # a grid's policy specs are long: wrapped, small
             title = "\n".join(textwrap.wrap(f"{dataset}: {policy}", 44))
             ax.set_title(title, fontsize=7)
