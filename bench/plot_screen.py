@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing
 from collections import defaultdict
 from pathlib import Path
@@ -121,9 +122,20 @@ def trap(specs: list[str]) -> str:
     return "\n".join(lines)
 
 
-def table(records: list[dict[str, Any]], stall: float | None = None) -> str:
+def table(
+    records: list[dict[str, Any]], stall: float | None = None, tail: float | None = None
+) -> str:
     """Markdown: mean ± std of reward over seeds, and the pooled pseudo-label acceptance; with
-    ``stall``, also how many seeds ended below it and the lowest seed's reward."""
+    ``stall``, also how many seeds ended below it and the lowest seed's reward; with ``tail``
+    (a fraction ``q``), also the mean of the lowest ``ceil(q n)`` of the ``n`` seeds' rewards.
+
+    >>> runs = [{"dataset": "d", "policy": "p", "seed": s, "reward": r, "accept_rate": 0.5,
+    ...          "pseudo_labelled_pos": 0, "pseudo_labelled_neg": 0,
+    ...          "pseudo_accept_rate_pos": None, "pseudo_accept_rate_neg": None}
+    ...         for s, r in enumerate([10, -4, 7, 1])]
+    >>> table(runs, stall=0, tail=0.5).splitlines()[-1].split("|")[-4:-1]
+    [' 1 ', ' -4 (1) ', ' -2 ']
+    """
     cells: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for record in records:
         cells[(record["dataset"], record.get("start", "cold"), record["policy"])].append(record)
@@ -134,6 +146,8 @@ def table(records: list[dict[str, Any]], stall: float | None = None) -> str:
     ]
     if stall is not None:
         lines = [lines[0] + f" below {stall:g} | lowest (seed) |", lines[1] + "---|---|"]
+    if tail is not None:
+        lines = [lines[0] + f" lowest {tail:.0%} mean |", lines[1] + "---|"]
     for (dataset, start, policy), runs in sorted(cells.items()):
         reward = np.array([r["reward"] for r in runs])
         accepted = np.zeros(2)
@@ -156,6 +170,9 @@ def table(records: list[dict[str, Any]], stall: float | None = None) -> str:
             lines[-1] += (
                 f" {int((reward < stall).sum())} | {lowest['reward']:.0f} ({lowest['seed']}) |"
             )
+        if tail is not None:
+            worst = np.sort(reward)[: math.ceil(tail * len(reward))]
+            lines[-1] += f" {worst.mean():.0f} |"
     return "\n".join(lines)
 
 
@@ -173,6 +190,9 @@ def main() -> None:
     parser.add_argument(
         "--stall", type=float, help="also count the seeds whose reward ended below this"
     )
+    parser.add_argument(
+        "--tail", type=float, help="also the mean of each cell's lowest fraction of seeds"
+    )
     args = parser.parse_args()
     if args.trap:
         print(trap(args.policies.split(",")))
@@ -184,7 +204,7 @@ def main() -> None:
             for line in Path(path).read_text().splitlines()
             if line.strip()
         ]
-        print(table(records, args.stall))
+        print(table(records, args.stall, args.tail))
         return
     jobs: list[Job] = [
         (dataset, spec, int(seed), args.steps, args.start)
@@ -200,7 +220,7 @@ def main() -> None:
             records.append(record)
             sink.write(json.dumps(record) + "\n")
             sink.flush()
-    print(table(records, args.stall))
+    print(table(records, args.stall, args.tail))
 
 
 if __name__ == "__main__":
