@@ -87,6 +87,16 @@ class PLOT(Policy):
         True no coin can ever reach them. No effect without a screen. Off by default: it
         removed the stalls in rounds 8 and 9 but failed both confirmations (round 9: 1.2%
         less on Adult than the default).
+    margin_laplace
+        False (the default): the margin is on the screen's probability ``p(x)`` as it is. True:
+        on Laplace's rule of succession with ``p(x)`` counted as the ``n`` labelled points it
+        was fitted on, ``p'(x) = (n p(x) + 1) / (n + 2) >= sigmoid(-kappa)``. Why: ``n`` labels
+        cannot tell a probability below about ``1 / n`` from one at ``1 / n``, so while
+        ``n + 2 <= 1 / sigmoid(-kappa)`` (55 labels at ``kappa = 4``) every reject is plausible,
+        and the margin tightens to ``sigmoid(-kappa)`` as labels arrive. Without it, a first
+        batch with no repayer (on Bank, 1 in 50: 89% default) leaves a model, and its screen,
+        sure that everyone defaults, no reject within the margin, no pseudo point, no loan and
+        so no new label: PLOT stalls for good (docs/RESULTS.md, round 10).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -217,6 +227,7 @@ class PLOT(Policy):
         margin: float | None = 4.0,
         screen_weight_decay: float | None = 1e-4,
         screen_must_reject: bool = True,
+        margin_laplace: bool = False,
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",
@@ -296,6 +307,7 @@ class PLOT(Policy):
         self.margin = margin
         self.screen_weight_decay = screen_weight_decay
         self.screen_must_reject = screen_must_reject
+        self.margin_laplace = margin_laplace
         self.clone_weight_decay = clone_weight_decay
         self.clone_anchor = clone_anchor
         self.weight_schedule = weight_schedule
@@ -430,9 +442,16 @@ class PLOT(Policy):
         self, base_logits: torch.Tensor, screen_logits: torch.Tensor
     ) -> torch.Tensor:
         """Base rejects within the margin on the screen's logits (the base model's without a
-        screen), ``f_theta_t(x) < 0`` and ``f_screen(x) >= -kappa``."""
+        screen), ``f_theta_t(x) < 0`` and ``f_screen(x) >= -kappa``; with ``margin_laplace``,
+        ``(n p + 1) / (n + 2) >= sigmoid(-kappa)`` for ``p = sigmoid(f_screen(x))``."""
         rejects = base_logits < 0
-        return rejects if self.margin is None else rejects & (screen_logits >= -self.margin)
+        if self.margin is None:
+            return rejects
+        if not self.margin_laplace:
+            return rejects & (screen_logits >= -self.margin)
+        n = self._buffer.n
+        succession = (n * torch.sigmoid(screen_logits.double()) + 1) / (n + 2)
+        return rejects & (succession >= 1 / (1 + math.exp(self.margin)))
 
     def _width(self, X: torch.Tensor) -> torch.Tensor:
         """NeuralUCB's width ``w(x)`` of each row under the design ``Z``."""

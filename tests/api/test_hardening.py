@@ -116,6 +116,8 @@ BROKEN = [
     ("plot", {"decide_with": "nobody"}, "decide_with"),
     ("plot", {"screen_must_reject": "no"}, "screen_must_reject"),
     ("plot", {"screen_must_reject": 0}, "screen_must_reject"),
+    ("plot", {"margin_laplace": "yes"}, "margin_laplace"),
+    ("plot", {"margin_laplace": 1}, "margin_laplace"),
     ("greedy", {"optimizer": "sgd"}, "optimizer"),
     ("plot", {"seed": -1}, "seed"),
     ("plot", {"seed": 2**64}, "seed"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import io
+import math
 
 import numpy as np
 import pytest
@@ -535,3 +536,48 @@ def test_the_screen_survives_a_checkpoint():
 def test_screen_weight_decay_refuses_what_it_cannot_mean(decay):
     with pytest.raises(ValueError):
         PLOT(2, screen_weight_decay=decay)
+
+
+# -- round 10: a margin that few labels cannot close ------------------------------------------
+
+
+def test_after_a_first_batch_with_no_repayer_only_laplaces_margin_leaves_a_reject_to_try():
+    """An all-default first batch makes the base model and its screen sure that everyone
+    defaults: with the plain margin no reject is within it, so nothing is pseudo-labelled or lent
+    to, and no label will ever come to change that (the stall of round 10). With
+    ``margin_laplace`` 32 labels cannot rule out a probability of ``sigmoid(-4)``, so every base
+    reject is a candidate (all are pseudo-labelled at ``epsilon = 1``) and the clone lends."""
+    X = torch.from_numpy(np.random.default_rng(3).normal(0, 1, (32, 4)).astype(np.float32))
+    decided = {}
+    for laplace in (False, True):
+        policy = PLOT(4, seed=1, epsilon=1.0, margin_laplace=laplace)
+        policy.decide(X)
+        policy.learn(X, torch.zeros(32))
+        decided[laplace] = policy.decide(X)
+        assert policy._screen is not None
+        assert float(policy._screen.logits(X).max()) < -4  # sure of every applicant
+    assert not decided[False].pseudo_labelled.any() and not decided[False].accept.any()
+    assert decided[True].pseudo_labelled.all() and decided[True].accept.any()
+
+
+def test_laplaces_margin_tightens_to_the_plain_margin_as_labels_arrive():
+    """With ``n`` labels a base reject is a candidate iff ``(n p + 1) / (n + 2) >=
+    sigmoid(-kappa)``, ``p`` the screen's probability: looser than ``p >= sigmoid(-kappa)``,
+    and by less the more labels there are."""
+    rng = np.random.default_rng(8)
+    X = torch.from_numpy(rng.normal(0, 1, (400, 3)).astype(np.float32))
+    y = (X[:, 0] > 1.2).long()
+    loosened = []
+    for n in (60, 300):
+        policy = PLOT(3, seed=4, epsilon=1.0, margin=2.0, margin_laplace=True)
+        policy.learn(X[:n], y[:n])
+        decisions = policy.decide(X)
+        assert policy._screen is not None
+        base, screen = policy._model.logits(X), policy._screen.logits(X)
+        p = torch.sigmoid(screen.double())
+        expected = (base < 0) & (screen < 0) & ((n * p + 1) / (n + 2) >= 1 / (1 + math.exp(2)))
+        np.testing.assert_array_equal(decisions.pseudo_labelled, expected.numpy())
+        plain = (base < 0) & (screen < 0) & (screen >= -2)
+        assert bool((plain <= expected).all())
+        loosened.append(int((expected & ~plain).sum()))
+    assert loosened[0] > loosened[1] >= 0
