@@ -88,15 +88,17 @@ class PLOT(Policy):
         removed the stalls in rounds 8 and 9 but failed both confirmations (round 9: 1.2%
         less on Adult than the default).
     margin_laplace
-        False (the default): the margin is on the screen's probability ``p(x)`` as it is. True:
-        on Laplace's rule of succession with ``p(x)`` counted as the ``n`` labelled points it
-        was fitted on, ``p'(x) = (n p(x) + 1) / (n + 2) >= sigmoid(-kappa)``. Why: ``n`` labels
+        True (the default): the margin is on Laplace's rule of succession, with the screen's
+        probability ``p(x)`` counted as the ``n`` labelled points it was fitted on,
+        ``p'(x) = (n p(x) + 1) / (n + 2) >= sigmoid(-kappa)``. False: on ``p(x)`` as it is
+        (the default until round 11). Why: ``n`` labels
         cannot tell a probability below about ``1 / n`` from one at ``1 / n``, so while
         ``n + 2 <= 1 / sigmoid(-kappa)`` (55 labels at ``kappa = 4``) every reject is plausible,
         and the margin tightens to ``sigmoid(-kappa)`` as labels arrive. Without it, a first
         batch with no repayer (on Bank, 1 in 50: 89% default) leaves a model, and its screen,
         sure that everyone defaults, no reject within the margin, no pseudo point, no loan and
-        so no new label: PLOT stalls for good (docs/RESULTS.md, round 10).
+        so no new label: PLOT stalls for good (docs/RESULTS.md, rounds 10 and 11; on MNIST
+        too). Chosen in round 11 (seeds 175-190).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -185,9 +187,10 @@ class PLOT(Policy):
     Notes
     -----
     The defaults (100 clone steps, decoupled weight decay 0.1, a screen with Adam's L2 1e-4,
-    ``kappa = 4`` on the screen, the clone deciding) were chosen on seeds that no reported
-    table uses (docs/RESULTS.md, "The PLOT study": 100-101 for the clone's budget, the margin
-    and the L2; round 7, 115-122, for the screen and the decay), one setting for every data
+    ``kappa = 4`` on the screen and on Laplace's rule, the clone deciding) were chosen on seeds
+    that no reported table uses (docs/RESULTS.md, "The PLOT study": 100-101 for the clone's
+    budget, the margin and the L2; round 7, 115-122, for the screen and the decay; round 11,
+    175-190, for Laplace's rule), one setting for every data
     set, and so that PLOT still escapes the XOR trap that holds greedy (a tighter margin,
     ``kappa = 2``, leaves it trapped on some seeds: the repayers it has never seen sit far
     below the boundary). Why these: without regularisation the base network's logits run off
@@ -198,8 +201,12 @@ class PLOT(Policy):
     erases the weights that gradients barely move, such as MNIST's faint pixels); the screen
     keeps the margin on a scale where ``kappa`` means a probability, and the margin spends no
     exploration on rejects the screen is sure of (on Bank, where 89% default, most of them).
-    Until round 7 the default was Adam's L2 1e-4 on the base itself with ``kappa = 6``:
-    ``plot:optimizer=adam:weight_decay=0.0001:screen_weight_decay=None:margin=6``. The
+    Laplace's rule keeps a few labels from closing the margin: after a first batch with no
+    repayer, the plain margin excludes every reject forever. Until round 11 the margin was on
+    the screen's probability as it is: ``plot:margin_laplace=false``. Until round 7 the default
+    was Adam's L2 1e-4 on the base itself with ``kappa = 6`` (and the plain margin):
+    ``plot:optimizer=adam:weight_decay=0.0001:screen_weight_decay=None:margin=6`` with
+    ``:margin_laplace=false``. The
     authors' settings remain the preset :class:`~service.policies.plot_paper.PaperPLOT`
     (``plot_paper``).
 
@@ -227,7 +234,7 @@ class PLOT(Policy):
         margin: float | None = 4.0,
         screen_weight_decay: float | None = 1e-4,
         screen_must_reject: bool = True,
-        margin_laplace: bool = False,
+        margin_laplace: bool = True,
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",

@@ -103,12 +103,14 @@ def test_selected_mode_lets_the_clone_decide_only_pseudo_points(two_blobs):
 
 def test_band_mode_lets_the_clone_decide_only_the_rejects_within_the_margin(two_blobs):
     """decide_with="band": the clone decides the pseudo points and the base rejects whose screen
-    logit is within the margin; base accepts and the rejects beyond it keep the base model's."""
+    logit is within the margin; base accepts and the rejects beyond it keep the base model's.
+    (The plain margin, so that the band is read off the screen's logits.)"""
     X, y = two_blobs
     margin = 1.0
     policy = PLOT(
-        3, epsilon=0.5, decide_with="band", margin=margin, seed=3, **SMALL, clone_steps=40
-    )
+        3, epsilon=0.5, decide_with="band", margin=margin, margin_laplace=False, seed=3,
+        **SMALL, clone_steps=40,
+    )  # fmt: skip
     rng = np.random.default_rng(0)
     spilled = held_back = 0
     for t in range(10):

@@ -484,7 +484,7 @@ def test_the_margin_is_measured_on_the_screen_which_must_reject_too(must_reject)
     policy = PLOT(
         2, seed=2, hidden=8, steps=200, clone_steps=5, epsilon=1.0, margin=0.5,
         optimizer="adamw", weight_decay=0.0, screen_weight_decay=0.3,
-        screen_must_reject=must_reject,
+        screen_must_reject=must_reject, margin_laplace=False,
     )  # fmt: skip
     assert policy._screen_trainer is not None
     assert policy._screen_trainer.optimizer == "adam"
