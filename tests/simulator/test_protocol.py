@@ -7,8 +7,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from service.policies import Decisions
+from service.policies import Decisions, make_policy
 from simulator.baseline import Baseline
+from simulator.clients import LocalClient, RecordingClient
 from simulator.datasets import Dataset
 from simulator.delays import DelayQueue
 from simulator.protocol import Episode, run_episode
@@ -107,3 +108,36 @@ def test_plot_escapes_the_trap_that_holds_greedy(seed):
     assert greedy_rate == 0.0
     assert plot_rate > 0.8
     assert plot_record["pseudo_labelled_pos"] > 0
+
+
+def _after_a_first_batch_of_defaulters(seed: int, **params: Any) -> tuple[int, float]:
+    """PLOT on a book where 10% repay (``x_0 + x_1 > 1.8``, 8 Gaussian features) and the
+    accept-all first batch has no repayer, then i.i.d. batches: the loans granted after batch 1
+    and the share of repayers lent to over the last third of 45 batches."""
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(4000, 8)).astype(np.float32)
+    y = (X[:, 0] + X[:, 1] > 1.8).astype(np.int64)
+    dataset = Dataset("no-repayer-first", X, y, [f"x{i}" for i in range(8)], mu=y.astype(float))
+    client = RecordingClient(LocalClient(make_policy("plot", 8, seed=seed, steps=50, **params)))
+    defaulters = np.flatnonzero(y == 0)
+    batches = 45
+    schedule = [defaulters[rng.integers(0, len(defaulters), 32)]]
+    schedule += [rng.integers(0, len(y), 32) for _ in range(batches - 1)]
+    baseline = Baseline(accept=y == 1, accuracy=1.0)
+    run_episode(client, dataset, baseline, Episode(batches, 32, seed), schedule=schedule)
+    loans = sum(int(client.decisions[t].accept.sum()) for t in range(1, batches))
+    last_third = range(batches - batches // 3, batches)
+    repayers = np.concatenate([client.decisions[t].accept[y[schedule[t]] == 1] for t in last_third])
+    return loans, float(repayers.mean())
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_plot_keeps_lending_after_a_first_batch_with_no_repayer(seed):
+    """With the plain margin, a first batch of defaulters makes the screen sure that everyone
+    defaults: no reject is within the margin, and PLOT hardly lends again (the stall of
+    docs/RESULTS.md, rounds 10 and 11). The default's margin, on Laplace's rule, cannot be
+    closed by 32 labels: PLOT goes on pseudo-labelling, lending and learning who repays."""
+    plain_loans, plain_rate = _after_a_first_batch_of_defaulters(seed, margin_laplace=False)
+    loans, rate = _after_a_first_batch_of_defaulters(seed)
+    assert plain_loans <= 1 and plain_rate == 0.0
+    assert loans >= 20 and rate > 0.05
