@@ -29,9 +29,15 @@ from service.policies.plot import PLOT
 from service.policies.plot_paper import PaperPLOT
 from service.policies.trainer import Trainer
 
-# PLOT's default until round 7 of the study (docs/RESULTS.md): Adam's L2 on the base, no screen
+# PLOT's default until round 7 of the study (docs/RESULTS.md): Adam's L2 on the base, no screen,
+# the plain margin
 ROUND_1_PLOT = functools.partial(
-    PLOT, optimizer="adam", weight_decay=1e-4, screen_weight_decay=None, margin=6.0
+    PLOT,
+    optimizer="adam",
+    weight_decay=1e-4,
+    screen_weight_decay=None,
+    margin=6.0,
+    margin_laplace=False,
 )
 
 

@@ -91,13 +91,13 @@ class PLOT(Policy):
         True (the default): the margin is on Laplace's rule of succession, with the screen's
         probability ``p(x)`` counted as the ``n`` labelled points it was fitted on,
         ``p'(x) = (n p(x) + 1) / (n + 2) >= sigmoid(-kappa)``. False: on ``p(x)`` as it is
-        (the default until round 11). Why: ``n`` labels
-        cannot tell a probability below about ``1 / n`` from one at ``1 / n``, so while
-        ``n + 2 <= 1 / sigmoid(-kappa)`` (55 labels at ``kappa = 4``) every reject is plausible,
-        and the margin tightens to ``sigmoid(-kappa)`` as labels arrive. Without it, a first
-        batch with no repayer (on Bank, 1 in 50: 89% default) leaves a model, and its screen,
-        sure that everyone defaults, no reject within the margin, no pseudo point, no loan and
-        so no new label: PLOT stalls for good (docs/RESULTS.md, rounds 10 and 11; on MNIST
+        (the default until round 11). Why: ``n`` labels cannot tell a probability below about
+        ``1 / n`` from one at ``1 / n``, so while ``n + 2 <= 1 / sigmoid(-kappa)`` (up to 53
+        labels at ``kappa = 4``) every reject is plausible, and the margin tightens to
+        ``sigmoid(-kappa)`` as labels arrive. Without it, a first batch with no repayer (on
+        Bank, where 89% default, 0.89^32 = 2% of starts) leaves a model, and its screen, sure
+        that everyone defaults: no reject within the margin, no pseudo point, no loan and so
+        no new label, and PLOT stalls for good (docs/RESULTS.md, rounds 10 and 11; on MNIST
         too). Chosen in round 11 (seeds 175-190).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
