@@ -458,7 +458,9 @@ class PLOT(Policy):
             return rejects & (screen_logits >= -self.margin)
         n = self._buffer.n
         succession = (n * torch.sigmoid(screen_logits.double()) + 1) / (n + 2)
-        return rejects & (succession >= 1 / (1 + math.exp(self.margin)))
+        # sigmoid(-kappa) written with exp(-kappa) <= 1, which cannot overflow for any margin
+        floor = math.exp(-self.margin) / (1 + math.exp(-self.margin))
+        return rejects & (succession >= floor)
 
     def _width(self, X: torch.Tensor) -> torch.Tensor:
         """NeuralUCB's width ``w(x)`` of each row under the design ``Z``."""
