@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import re
 import sqlite3
 
 from alembic import command
 from api_helpers import create_policy, decide, feedback, metric_samples
+from sqlalchemy import create_engine, text
 
 from service.db.migrate import alembic_config
 
@@ -140,3 +142,33 @@ def test_docs_and_unknown_routes(client):
         "path",
         "decision_id",
     ]
+
+
+def test_plot_policies_created_before_laplaces_margin_keep_the_margin_they_had(
+    open_app, database_url
+):
+    """Migration 0006: a policy is rebuilt from the hyper-parameters its creator gave and the
+    code's defaults, and round 11 changed ``plot``'s default margin. Upgrading a database
+    written before it pins ``margin_laplace: false`` into every plot policy that did not set
+    it, so those go on deciding as they did; a plot policy that set it, and other algorithms,
+    are untouched. Downgrading takes the pin out again."""
+    with open_app() as client:
+        create_policy(client, "old")
+        create_policy(client, "chose", params={"margin_laplace": True})
+        create_policy(client, "other", algorithm="greedy")
+        decide(client, [[1.0, 2.0, 3.0]], "old")
+    config = alembic_config(url=database_url)
+    command.downgrade(config, "0005")  # a database as it was before round 11
+    with open_app() as client:  # start-up upgrades to head
+        listed = {p["name"]: p["params"] for p in client.get("/v1/policies").json()["policies"]}
+        assert listed["old"]["margin_laplace"] is False
+        assert listed["chose"]["margin_laplace"] is True
+        assert "margin_laplace" not in listed["other"]
+        decide(client, [[1.0, 2.0, 3.0]], "old")  # its checkpoint loads under the pinned margin
+    command.downgrade(config, "0005")
+    engine = create_engine(database_url)
+    with engine.connect() as connection:
+        rows = connection.execute(text("SELECT name, params FROM policies")).all()
+    engine.dispose()
+    params = {name: json.loads(p) if isinstance(p, str) else p for name, p in rows}
+    assert "margin_laplace" not in params["old"] and params["chose"]["margin_laplace"] is True
