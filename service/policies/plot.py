@@ -25,7 +25,9 @@ class PLOT(Policy):
        rejects, within a margin ``kappa`` of the boundary in logit space; ``kappa = inf`` is the
        paper; with a screen ``s_t`` the margin is on its logits, ``-kappa <= f_s_t(x_j) < 0``,
        and ``f_theta_t(x_j) < 0``, or only ``f_s_t(x_j) >= -kappa`` if ``screen_must_reject``
-       is False; with ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
+       is False; with ``margin_laplace``, the default, ``f >= -kappa`` reads
+       ``(n sigmoid(f) + 1) / (n + 2) >= sigmoid(-kappa)`` over ``n`` labels; with ``nu`` also
+       ``f_theta_t(x_j) + nu w(x_j) >= 0``);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
 
            L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
@@ -63,8 +65,8 @@ class PLOT(Policy):
         Adam steps of the clone per batch (100); None means 8x ``steps`` (the authors' budget).
     margin
         ``kappa`` (4): only base rejects with logit ``>= -kappa`` (on the screen's logits if
-        there is one: probability of repayment ``>= sigmoid(-4) = 1.8%``) may be pseudo-labelled;
-        None: every base reject (the paper).
+        there is one: probability of repayment ``>= sigmoid(-4) = 1.8%``, on Laplace's rule
+        with ``margin_laplace``) may be pseudo-labelled; None: every base reject (the paper).
     screen_weight_decay
         ``lambda_s`` (1e-4), or None: the margin is measured on the base model's logits. A
         number: on the logits of a *screen*, a second network from the same initial weights,
@@ -85,11 +87,12 @@ class PLOT(Policy):
         (docs/RESULTS.md, round 8) its AdamW base model rejects almost everyone, while the
         screen would lend to more of the base's rejects than the policy lends to at all; with
         True no coin can ever reach them. No effect without a screen. Off by default: it
-        removed the stalls in rounds 8 and 9 but failed both confirmations (round 9: 1.2%
-        less on Adult than the default).
+        seemed to remove the stalls in rounds 8 and 9 but failed both confirmations (round 9:
+        1.2% less on Adult than the default), and in round 10 it stalled on 3 of 16 Bank seeds.
     margin_laplace
         True (the default): the margin is on Laplace's rule of succession, with the screen's
-        probability ``p(x)`` counted as the ``n`` labelled points it was fitted on,
+        probability ``p(x)`` (the base model's without a screen) counted as the ``n``
+        labelled points it was fitted on,
         ``p'(x) = (n p(x) + 1) / (n + 2) >= sigmoid(-kappa)``. False: on ``p(x)`` as it is
         (the default until round 11). Why: ``n`` labels cannot tell a probability below about
         ``1 / n`` from one at ``1 / n``, so while ``n + 2 <= 1 / sigmoid(-kappa)`` (up to 53
@@ -98,7 +101,8 @@ class PLOT(Policy):
         Bank, where 89% default, 0.89^32 = 2% of starts) leaves a model, and its screen, sure
         that everyone defaults: no reject within the margin, no pseudo point, no loan and so
         no new label, and PLOT stalls for good (docs/RESULTS.md, rounds 10 and 11; on MNIST
-        too). Chosen in round 11 (seeds 175-190).
+        too). Chosen in round 11 (seeds 175-190). With ``decide_with="band"`` the band is
+        then every base reject while ``n`` is that small.
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
