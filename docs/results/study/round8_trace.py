@@ -27,10 +27,12 @@ from simulator.runs import Args, episode_of, load, seed_everything
 from simulator.specs import parse_policy
 
 
-def trace(dataset_name: str, spec: str, seed: int, steps: int) -> list[dict[str, Any]]:
+def trace(
+    dataset_name: str, spec: str, seed: int, steps: int, order: str = "iid"
+) -> list[dict[str, Any]]:
     """Per batch: loans, pseudo points, candidates, screen-accepted base rejects, reward."""
     algorithm, params = parse_policy(spec, {})
-    args = Args(datasets=dataset_name, steps=steps, batch=32)
+    args = Args(datasets=dataset_name, steps=steps, batch=32, order=order)
     seed_everything(seed)
     dataset = load(args, dataset_name)
     policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
@@ -66,10 +68,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--policies", default="plot,greedy:optimizer=adamw:weight_decay=0.1")
     parser.add_argument("--window", type=int, default=200, help="batches per printed row")
+    parser.add_argument("--order", default="iid", choices=["iid", "file"])
     args = parser.parse_args()
     torch.set_num_threads(1)
     for spec in args.policies.split(","):
-        rows = trace(args.dataset, spec, args.seed, args.steps)
+        rows = trace(args.dataset, spec, args.seed, args.steps, args.order)
         print(f"\n{spec}, {args.dataset}, seed {args.seed}: final reward {rows[-1]['reward']:.0f}")
         print("| batches | reward at the end | loans | pseudo-labelled | candidates "
               "| base rejects the screen lends to |")  # fmt: skip
