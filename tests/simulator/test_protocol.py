@@ -13,7 +13,7 @@ from simulator.clients import LocalClient, RecordingClient
 from simulator.datasets import Dataset
 from simulator.delays import DelayQueue
 from simulator.protocol import Episode, run_episode
-from simulator.xor_figure import run_trap
+from simulator.xor_figure import late_repayer_rate, run_trap
 
 
 class ScriptedClient:
@@ -126,9 +126,7 @@ def _after_a_first_batch_of_defaulters(seed: int, **params: Any) -> tuple[int, f
     baseline = Baseline(accept=y == 1, accuracy=1.0)
     run_episode(client, dataset, baseline, Episode(batches, 32, seed), schedule=schedule)
     loans = sum(int(client.decisions[t].accept.sum()) for t in range(1, batches))
-    last_third = range(batches - batches // 3, batches)
-    repayers = np.concatenate([client.decisions[t].accept[y[schedule[t]] == 1] for t in last_third])
-    return loans, float(repayers.mean())
+    return loans, late_repayer_rate(client, y, schedule)
 
 
 @pytest.mark.parametrize("seed", range(5))

@@ -11,7 +11,7 @@ Create Date: 2026-12-15
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import sqlalchemy as sa
@@ -28,7 +28,7 @@ _POLICIES = sa.table(
 )
 
 
-def _rewrite(change: Any) -> None:
+def _rewrite(change: Callable[[dict[str, Any]], dict[str, Any] | None]) -> None:
     """Apply ``change(params) -> params or None`` (None: unchanged) to every plot policy."""
     bind = op.get_bind()
     rows = bind.execute(
