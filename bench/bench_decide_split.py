@@ -4,10 +4,11 @@ own parts, per call, in process.
     PLOT_DATA_DIR=../shared/datasets python bench/bench_decide_split.py
 
 The same cell as ``bench/bench_service.py`` (a PLOT policy, default parameters but epsilon = 1,
-d = 108, 5,000 labelled rows on a SQLite file, synchronous=FULL, batches of 32), driven through
-``DecisionEngine.decide`` directly. The parts are timed by wrapping the functions that do them
-(a wrapper costs about a microsecond); the median per decide of each is printed, and "the rest"
-is the engine's decide minus the policy step and the parts. HTTP's own cost is what
+d = 108, 5,000 labelled rows unless ``--rows`` says otherwise, on a SQLite file,
+synchronous=FULL, batches of 32), driven through ``DecisionEngine.decide`` directly. The parts
+are timed by wrapping the functions that do them (a wrapper costs about a microsecond); the
+median per decide of each is printed, and "the rest" is the engine's decide minus the policy
+step and the parts. HTTP's own cost is what
 ``bench/bench_service.py``'s paired difference adds to the engine's.
 """
 
@@ -43,6 +44,7 @@ PARTS: list[tuple[str, Any, str]] = [
     ("store the decisions and checkpoint (one commit)", Store, "record_decisions"),
     ("catch-up check (sync point)", LivePolicies, "_catch_up"),
     ("reasons for the rejects", service.controls, "explain"),
+    ("the labelled rows' mean (the reasons' reference)", Policy, "labelled_mean"),
     ("checkpoint serialisation (torch.save)", service.engine, "serialise_state"),
     ("encode the applicants", ApplicantEncoder, "encode"),
     ("results (ids, floats)", service.engine, "_results"),
@@ -64,9 +66,10 @@ def timed(function: Callable[..., Any], into: list[float]) -> Callable[..., Any]
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=100, help="timed decides (100)")
+    parser.add_argument("--rows", type=int, default=5000, help="labelled rows (5,000)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    X, y, batches = draw_cell(load_data(), 5000, WARMUP + args.repeats)
+    X, y, batches = draw_cell(load_data(), args.rows, WARMUP + args.repeats)
     times: defaultdict[str, list[float]] = defaultdict(list)
     for label, owner, attribute in PARTS:
         setattr(owner, attribute, timed(getattr(owner, attribute), times[label]))
@@ -85,7 +88,10 @@ def main() -> None:
         db.dispose()
     median = {label: 1000 * statistics.median(values) for label, values in times.items()}
     total = median.pop("engine decide, all of it")
-    print(f"Engine decides: {args.repeats} timed after {WARMUP}; median ms per decide\n")
+    print(
+        f"Engine decides, {args.rows:,} labelled rows: {args.repeats} timed after {WARMUP};"
+        " median ms per decide\n"
+    )
     print("| part | ms |")
     print("|---|---|")
     for label, ms in median.items():

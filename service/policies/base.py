@@ -260,9 +260,7 @@ class Policy(ABC):
 
     def labelled_mean(self) -> np.ndarray:
         """The mean of the labelled rows learnt so far (zeros before any)."""
-        if self._buffer.n == 0:
-            return np.zeros(self.n_features, np.float32)
-        return self._buffer.labelled_X.mean(dim=0).numpy()
+        return self._buffer.mean()
 
     # -- for subclasses ------------------------------------------------------------------------
     def _fit(self) -> None:

@@ -24,12 +24,19 @@ class LabelledBuffer:
     >>> buffer.append(np.ones((3, 2)), np.array([1, 0, 1]))  # grows past its capacity
     >>> len(buffer), buffer.n_positive
     (3, 2)
+    >>> buffer.append(np.zeros((1, 2)), np.array([0]))
+    >>> buffer.mean().tolist()  # over both appends
+    [0.75, 0.75]
     """
 
     def __init__(self, n_features: int, capacity: int = 1024):
         self.n_features = n_features
         self.n = 0
         self.n_positive = 0
+        # The labelled rows' column sums, kept as rows arrive (float64, so rounding does not
+        # build up): the mean is then O(columns), where recomputing it was O(rows) every decide
+        # (5 ms at 60,000 rows, bench/bench_decide_split.py --rows)
+        self._column_sum = np.zeros(n_features)
         self.X = torch.empty(capacity, n_features)
         self.y = torch.empty(capacity)
         self.weight = torch.ones(capacity)
@@ -59,6 +66,13 @@ class LabelledBuffer:
         self.y[self.n : self.n + k] = y
         self.n += k
         self.n_positive += int(y.sum().item())
+        self._column_sum += X.double().sum(dim=0).numpy()
+
+    def mean(self) -> np.ndarray:
+        """The mean of the labelled rows, float32 (zeros while there are none)."""
+        if self.n == 0:
+            return np.zeros(self.n_features, np.float32)
+        return (self._column_sum / self.n).astype(np.float32)
 
     def rows(self) -> np.ndarray:
         """The indices of the labelled rows, ``0..n-1``, as the trainer takes them."""
