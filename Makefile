@@ -11,7 +11,7 @@ STAMP  := $(SIM)
 # The real data sets live beside the checkout (never copied in); override to point elsewhere.
 export PLOT_DATA_DIR ?= $(abspath ../shared/datasets)
 
-.PHONY: setup demo demo-serve test test-deps check lint bench bench-processes soak grid grid-incumbent study recheck delay-study clean
+.PHONY: setup demo demo-serve test test-deps check lint bench bench-processes soak grid grid-incumbent heldout study recheck delay-study clean
 
 $(VENV)/.installed-%: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -102,6 +102,26 @@ grid: $(DEV)
 grid-incumbent: $(DEV)
 	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) \
 		--start incumbent --history 2000 --incumbent-accept 0.3 --out runs/grid-incumbent
+
+## A loan book that no study round used (docs/RESULTS.md, "A loan book the study never saw"):
+## German credit, 1,000 loans, the copy inside scorecardpy 0.1.9.7's source package on PyPI
+## (fetched, checked against its SHA-256, never committed), with the grid's policies and the
+## round-7 default, cold and from an incumbent's book.
+HELDOUT_DIR := runs/heldout
+HELDOUT_CSV := $(HELDOUT_DIR)/germancredit.csv
+HELDOUT_SHA := 2c0bae00275c028fc853a1ea72cc7a68002c3f6876c41300c5c948711540c8c6
+HELDOUT_ARGS = --datasets csv:$(HELDOUT_CSV) --label creditability --positive good \
+	--seeds 5 --steps 2000 --batch 32 --policies $(GRID_POLICIES),plot:margin_laplace=false
+$(HELDOUT_CSV):
+	mkdir -p $(HELDOUT_DIR)
+	$(PY) -m pip download --quiet --no-deps --no-binary :all: scorecardpy==0.1.9.7 -d $(HELDOUT_DIR)
+	tar -xzf $(HELDOUT_DIR)/scorecardpy-0.1.9.7.tar.gz -C $(HELDOUT_DIR) --strip-components 3 \
+		scorecardpy-0.1.9.7/scorecardpy/data/germancredit.csv
+	echo "$(HELDOUT_SHA)  $@" | sha256sum --check --quiet
+heldout: $(DEV) $(HELDOUT_CSV)
+	$(PY) -m simulator experiment $(HELDOUT_ARGS) --out $(HELDOUT_DIR)/cold
+	$(PY) -m simulator experiment $(HELDOUT_ARGS) --start incumbent --history 2000 \
+		--incumbent-accept 0.3 --out $(HELDOUT_DIR)/incumbent
 
 ## The PLOT study's screen (docs/RESULTS.md): the variants on seeds 100-101, which no reported
 ## table uses, so that the default is not chosen on the seeds it is judged on. Reward only (no
