@@ -164,6 +164,22 @@ def test_restored_policy_decides_like_the_original(two_blobs):
         np.testing.assert_array_equal(a.accept, b.accept, err_msg=algorithm)
 
 
+def test_labelled_mean_is_the_mean_of_every_row_learnt_or_restored(two_blobs):
+    """The rejection reasons' reference: kept as running sums, it must stay the plain mean
+    whichever way the rows came in (learnt in batches, or restored after a restart)."""
+    X, y = two_blobs
+    params = SMALL_BY_ALGORITHM["greedy"]
+    learnt = make_policy("greedy", 3, seed=0, **params)
+    np.testing.assert_array_equal(learnt.labelled_mean(), np.zeros(3, np.float32))
+    learnt.learn(X[:50], y[:50])
+    learnt.learn(X[50:80], y[50:80])
+    restored = make_policy("greedy", 3, seed=0, **params)
+    restored.restore_labelled(X[:50], y[:50])
+    restored.learn(X[50:80], y[50:80])
+    for policy in (learnt, restored):
+        np.testing.assert_allclose(policy.labelled_mean(), X[:80].mean(axis=0), rtol=1e-6)
+
+
 def test_epsilon_schedule():
     linear = EpsilonGreedy(2, epsilon_start=0.2, epsilon_end=0.001, horizon=2000)
     assert linear.epsilon(0) == pytest.approx(0.2)
