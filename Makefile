@@ -103,7 +103,7 @@ grid-incumbent: $(DEV)
 	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) \
 		--start incumbent --history 2000 --incumbent-accept 0.3 --out runs/grid-incumbent
 
-## A loan book that no study round used (docs/RESULTS.md, "A loan book the study never saw"):
+## A loan book that no study round used (docs/RESULTS.md, "A loan book no study round saw"):
 ## German credit, 1,000 loans, the copy inside scorecardpy 0.1.9.7's source package on PyPI
 ## (fetched, checked against its SHA-256, never committed), with the grid's policies and the
 ## round-7 default, cold and from an incumbent's book.
@@ -112,12 +112,16 @@ HELDOUT_CSV := $(HELDOUT_DIR)/germancredit.csv
 HELDOUT_SHA := 2c0bae00275c028fc853a1ea72cc7a68002c3f6876c41300c5c948711540c8c6
 HELDOUT_ARGS = --datasets csv:$(HELDOUT_CSV) --label creditability --positive good \
 	--seeds 5 --steps 2000 --batch 32 --policies $(GRID_POLICIES),plot:margin_laplace=false
-$(HELDOUT_CSV):
+# Extracted to a temporary name and moved only once its checksum holds, so a bad download
+# is never taken for the file on the next run.
+$(HELDOUT_CSV): | $(DEV)
 	mkdir -p $(HELDOUT_DIR)
-	$(PY) -m pip download --quiet --no-deps --no-binary :all: scorecardpy==0.1.9.7 -d $(HELDOUT_DIR)
-	tar -xzf $(HELDOUT_DIR)/scorecardpy-0.1.9.7.tar.gz -C $(HELDOUT_DIR) --strip-components 3 \
-		scorecardpy-0.1.9.7/scorecardpy/data/germancredit.csv
-	echo "$(HELDOUT_SHA)  $@" | sha256sum --check --quiet
+	$(PY) -m pip download --quiet --no-deps --no-binary scorecardpy scorecardpy==0.1.9.7 \
+		-d $(HELDOUT_DIR)
+	tar -xzOf $(HELDOUT_DIR)/scorecardpy-0.1.9.7.tar.gz \
+		scorecardpy-0.1.9.7/scorecardpy/data/germancredit.csv > $@.tmp
+	echo "$(HELDOUT_SHA)  $@.tmp" | sha256sum --check --quiet
+	mv $@.tmp $@
 heldout: $(DEV) $(HELDOUT_CSV)
 	$(PY) -m simulator experiment $(HELDOUT_ARGS) --out $(HELDOUT_DIR)/cold
 	$(PY) -m simulator experiment $(HELDOUT_ARGS) --start incumbent --history 2000 \

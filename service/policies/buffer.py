@@ -24,8 +24,11 @@ class LabelledBuffer:
     >>> buffer.append(np.ones((3, 2)), np.array([1, 0, 1]))  # grows past its capacity
     >>> len(buffer), buffer.n_positive
     (3, 2)
+    >>> LabelledBuffer(n_features=2).mean().tolist()  # no rows yet
+    [0.0, 0.0]
     >>> buffer.append(np.zeros((1, 2)), np.array([0]))
-    >>> buffer.mean().tolist()  # over both appends
+    >>> with buffer.staged(torch.full((2, 2), 9.0), 1.0, 1.0):  # staged rows are not labelled
+    ...     buffer.mean().tolist()  # over both appends
     [0.75, 0.75]
     """
 
@@ -35,7 +38,7 @@ class LabelledBuffer:
         self.n_positive = 0
         # The labelled rows' column sums, kept as rows arrive (float64, so rounding does not
         # build up): the mean is then O(columns), where recomputing it was O(rows) every decide
-        # (5 ms at 60,000 rows, bench/bench_decide_split.py --rows)
+        # (about 4.5 ms at 60,000 rows, bench/bench_decide_split.py --rows)
         self._column_sum = np.zeros(n_features)
         self.X = torch.empty(capacity, n_features)
         self.y = torch.empty(capacity)
