@@ -4,6 +4,8 @@
         --policies greedy,plot,plot:margin=None --out runs/screen.jsonl
     python bench/plot_screen.py --table runs/screen.jsonl
     python bench/plot_screen.py --trap --policies plot,plot:margin=2
+    python bench/plot_screen.py --datasets csv:runs/heldout/germancredit.csv \
+        --label creditability --positive good --seeds 100 --policies plot --out runs/g.jsonl
 
 The PLOT study of docs/RESULTS.md chose PLOT's defaults with this on seeds 100-101, which no
 reported table uses; its second round (docs/results/study/round2.md) screened on seeds 102-103
@@ -15,7 +17,8 @@ the screen does not need, so its reward equals that of ``python -m simulator exp
 L2 ladder, the share of batches each candidate decided, the selected L2 at a few batches and
 the final scores (``l2_*``). ``--trap`` instead runs the XOR trap that
 ``tests/simulator/test_protocol.py`` asks PLOT's default to escape (seeds 0-4, 45 batches), for
-any policy spec.
+any policy spec. A ``csv:PATH`` book takes ``--label``, ``--positive`` and ``--drop`` as the
+experiment runner does.
 """
 
 from __future__ import annotations
@@ -32,7 +35,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-Job = tuple[str, str, int, int, str]  # data set, policy spec, seed, T, start
+# data set, policy spec, seed, T, start, and a csv book's (label, positive, drop)
+Job = tuple[str, str, int, int, str, tuple[str | None, str | None, str]]
 
 
 def run(job: Job) -> dict[str, Any]:
@@ -41,16 +45,23 @@ def run(job: Job) -> dict[str, Any]:
     from service.policies import make_policy
     from simulator.baseline import Baseline
     from simulator.clients import LocalClient
-    from simulator.datasets import load_dataset
     from simulator.protocol import run_episode
     from simulator.runs import Args, Run, episode_of, load, run_record, seed_everything
     from simulator.specs import parse_policy
 
     torch.set_num_threads(1)
-    dataset_name, spec, seed, steps, start = job
+    dataset_name, spec, seed, steps, start, (label, positive, drop) = job
     algorithm, params = parse_policy(spec, {})
-    no_baseline = Baseline(np.zeros(len(load_dataset(dataset_name).y), bool), 0.0)
-    args = Args(datasets=dataset_name, steps=steps, batch=32, start=start)
+    args = Args(
+        datasets=dataset_name,
+        steps=steps,
+        batch=32,
+        start=start,
+        label=label,
+        positive=positive,
+        drop=drop,
+    )
+    no_baseline = Baseline(np.zeros(len(load(args, dataset_name).y), bool), 0.0)
     # simulator.runs.run_in_process, step for step, holding on to the policy to trace PLOT's
     # selected L2 candidate (l2_candidates > 1) after each decide
     run_ = Run(dataset_name, no_baseline, spec, algorithm, params, seed)
@@ -183,6 +194,9 @@ def main() -> None:
     parser.add_argument("--seeds", default="100,101", help="comma-separated seeds")
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--start", default="cold", choices=["cold", "incumbent"])
+    parser.add_argument("--label", help="csv books: the label column")
+    parser.add_argument("--positive", help="csv books: the label value that means repaid")
+    parser.add_argument("--drop", default="", help="csv books: columns to leave out")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="runs/screen.jsonl")
     parser.add_argument("--table", help="only print the table of these comma-separated JSONL")
@@ -207,7 +221,7 @@ def main() -> None:
         print(table(records, args.stall, args.tail))
         return
     jobs: list[Job] = [
-        (dataset, spec, int(seed), args.steps, args.start)
+        (dataset, spec, int(seed), args.steps, args.start, (args.label, args.positive, args.drop))
         for dataset in args.datasets.split(",")
         for spec in args.policies.split(",")
         for seed in args.seeds.split(",")
