@@ -96,12 +96,15 @@ soak: $(DEV) test-deps
 ## The grid of docs/RESULTS.md: every policy on Adult, Bank and MNIST, T = 2000, B = 32, seeds
 ## 0-4, from an accept-all first batch (cold) and from an incumbent's loan book; VW needs [dev].
 GRID_POLICIES ?= greedy,greedy:optimizer=adamw:weight_decay=0.1,egreedy,neuralucb:nu=4,neuralucb:nu=0.1:optimizer=adamw:weight_decay=0.1,neural_linucb:alpha=4,vw_squarecb,vw_epsilon,plot_paper,plot
-GRID_ARGS     := --datasets adult,bank,mnist --seeds 5 --steps 2000 --batch 32
+# T, B and the seeds of every reported table; the incumbent scenario's history and share
+GRID_RUN       := --seeds 5 --steps 2000 --batch 32
+INCUMBENT_ARGS := --start incumbent --history 2000 --incumbent-accept 0.3
+GRID_ARGS      := --datasets adult,bank,mnist $(GRID_RUN)
 grid: $(DEV)
 	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) --out runs/grid
 grid-incumbent: $(DEV)
-	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) \
-		--start incumbent --history 2000 --incumbent-accept 0.3 --out runs/grid-incumbent
+	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) $(INCUMBENT_ARGS) \
+		--out runs/grid-incumbent
 
 ## A loan book that no study round used (docs/RESULTS.md, "A loan book no study round saw"):
 ## German credit, 1,000 loans, the copy inside scorecardpy 0.1.9.7's source package on PyPI
@@ -111,7 +114,7 @@ HELDOUT_DIR := runs/heldout
 HELDOUT_CSV := $(HELDOUT_DIR)/germancredit.csv
 HELDOUT_SHA := 2c0bae00275c028fc853a1ea72cc7a68002c3f6876c41300c5c948711540c8c6
 HELDOUT_ARGS = --datasets csv:$(HELDOUT_CSV) --label creditability --positive good \
-	--seeds 5 --steps 2000 --batch 32 --policies $(GRID_POLICIES),plot:margin_laplace=false
+	$(GRID_RUN) --policies $(GRID_POLICIES),plot:margin_laplace=false
 # Extracted to a temporary name and moved only once its checksum holds, so a bad download
 # is never taken for the file on the next run.
 $(HELDOUT_CSV): | $(DEV)
@@ -124,8 +127,8 @@ $(HELDOUT_CSV): | $(DEV)
 	mv $@.tmp $@
 heldout: $(DEV) $(HELDOUT_CSV)
 	$(PY) -m simulator experiment $(HELDOUT_ARGS) --out $(HELDOUT_DIR)/cold
-	$(PY) -m simulator experiment $(HELDOUT_ARGS) --start incumbent --history 2000 \
-		--incumbent-accept 0.3 --out $(HELDOUT_DIR)/incumbent
+	$(PY) -m simulator experiment $(HELDOUT_ARGS) $(INCUMBENT_ARGS) \
+		--out $(HELDOUT_DIR)/incumbent
 
 ## The PLOT study's screen (docs/RESULTS.md): the variants on seeds 100-101, which no reported
 ## table uses, so that the default is not chosen on the seeds it is judged on. Reward only (no

@@ -61,12 +61,12 @@ def run(job: Job) -> dict[str, Any]:
         positive=positive,
         drop=drop,
     )
-    no_baseline = Baseline(np.zeros(len(load(args, dataset_name).y), bool), 0.0)
+    dataset = load(args, dataset_name)
+    no_baseline = Baseline(np.zeros(len(dataset.y), bool), 0.0)
     # simulator.runs.run_in_process, step for step, holding on to the policy to trace PLOT's
     # selected L2 candidate (l2_candidates > 1) after each decide
     run_ = Run(dataset_name, no_baseline, spec, algorithm, params, seed)
     seed_everything(run_.seed)
-    dataset = load(args, run_.dataset)
     policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
     selected: list[int] = []
     if getattr(policy, "l2_candidates", 1) > 1:
