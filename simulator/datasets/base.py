@@ -12,6 +12,9 @@ import pandas as pd
 
 DATA_DIR_ENV = "PLOT_DATA_DIR"
 DEFAULT_DATA_DIR = Path("data")
+# The shared indicator of the categories a capped column does not keep (see encode_table);
+# bracketed so that it does not merge with a real category named "other".
+OTHER_CATEGORY = "(other)"
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,6 +57,8 @@ class Dataset:
                 f"got {self.X.dtype} with shape {self.X.shape}"
             )
         n, d = self.X.shape
+        if not np.isfinite(self.X).all():
+            raise ValueError(f"{self.name}: X must be finite (no NaN or infinity)")
         if self.y.dtype != np.int64 or self.y.shape != (n,):
             raise ValueError(
                 f"{self.name}: y must be int64 of shape ({n},), "
@@ -135,13 +140,15 @@ def encode_table(
     categorical_columns: Sequence[str],
     *,
     missing_category: str = "missing",
+    max_categories: int | None = None,
 ) -> tuple[np.ndarray, list[str]]:
     """Encode a table as standardised numerics followed by one-hot categoricals.
 
     Numeric columns are standardised with the whole table's mean and (population) standard
-    deviation; a constant column's std is taken as 1, and missing values become the mean
-    (0 after standardising). Categorical values are stripped strings, missing values become
-    ``missing_category``; each column expands to one indicator per category, in sorted order.
+    deviation; a constant column's std is taken as 1, and missing values (and infinities)
+    become the mean (0 after standardising). Categorical values are stripped strings, missing
+    values become ``missing_category``; each column expands to one indicator per category, in
+    sorted order.
 
     Parameters
     ----------
@@ -151,6 +158,11 @@ def encode_table(
         Which columns to encode and how, in output order.
     missing_category
         Category given to missing categorical values.
+    max_categories
+        If given, each categorical column keeps at most this many of its categories: the most
+        frequent ones seen in at least two rows (ties in sorted order), and ``missing_category``
+        besides. The others share one indicator, :data:`OTHER_CATEGORY`, so that an identifier
+        or a free-text column cannot turn into one column per row.
 
     Returns
     -------
@@ -158,6 +170,13 @@ def encode_table(
         float32, C-contiguous, shape ``(n, n_numeric + total categories)``.
     feature_names
         ``col`` for numerics, ``col=value`` for indicators.
+
+    Examples
+    --------
+    >>> frame = pd.DataFrame({"job": ["a", "b", "a", "c", "c", "a"]})
+    >>> X, names = encode_table(frame, [], ["job"], max_categories=1)
+    >>> names, X[:, 0].tolist()
+    (['job=(other)', 'job=a'], [0.0, 1.0, 0.0, 1.0, 1.0, 0.0])
     """
     n = len(frame)
     blocks: list[np.ndarray] = []
@@ -165,7 +184,7 @@ def encode_table(
 
     for column in numeric_columns:
         values = pd.to_numeric(frame[column]).to_numpy(dtype=np.float64, na_value=np.nan)
-        present = ~np.isnan(values)
+        present = np.isfinite(values)
         mean = float(values[present].mean()) if present.any() else 0.0
         values = np.where(present, values, mean)
         std = float(values.std())
@@ -176,6 +195,9 @@ def encode_table(
     for column in categorical_columns:
         series = frame[column]
         text = series.where(series.notna(), missing_category).astype(str).str.strip()
+        if max_categories is not None:
+            kept = [missing_category, *frequent_categories(text, max_categories)]
+            text = text.where(text.isin(kept), OTHER_CATEGORY)
         codes, categories = pd.factorize(text, sort=True)
         one_hot = np.zeros((n, len(categories)), dtype=np.float32)
         one_hot[np.arange(n), codes] = 1.0
@@ -186,6 +208,21 @@ def encode_table(
         return np.zeros((n, 0), dtype=np.float32), names
     X = np.ascontiguousarray(np.hstack(blocks))
     return X, names
+
+
+def frequent_categories(text: pd.Series, limit: int) -> list[str]:
+    """The at most ``limit`` most frequent values of ``text`` seen in two rows or more.
+
+    Ties are taken in sorted order, so the choice does not depend on the row order.
+
+    Examples
+    --------
+    >>> frequent_categories(pd.Series(["b", "a", "b", "a", "c"]), 5)
+    ['a', 'b']
+    """
+    counts = text.value_counts()
+    repeated = sorted((-int(count), str(value)) for value, count in counts.items() if count >= 2)
+    return [value for _, value in repeated[:limit]]
 
 
 def raw_table(

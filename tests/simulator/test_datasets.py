@@ -218,11 +218,11 @@ def test_csv_loads_encodes_and_drops(small_csv: Path) -> None:
 
 def test_csv_comma_separated_without_drop(tmp_path: Path) -> None:
     path = tmp_path / "plain.csv"
-    path.write_text("a,b,label\n1,x,1\n3,y,0\n")
+    path.write_text("a,b,label\n1,x,1\n3,y,0\n3,y,1\n1,x,0\n")
     loaded = load_dataset(f"csv:{path}", label="label", positive="1")
     assert loaded.feature_names == ["a", "b=x", "b=y"]
-    np.testing.assert_array_equal(loaded.y, [1, 0])
-    np.testing.assert_allclose(loaded.X[:, 0], [-1.0, 1.0])
+    np.testing.assert_array_equal(loaded.y, [1, 0, 1, 0])
+    np.testing.assert_allclose(loaded.X[:, 0], [-1.0, 1.0, 1.0, -1.0])
 
 
 def test_csv_errors(small_csv: Path) -> None:
@@ -237,6 +237,57 @@ def test_csv_errors(small_csv: Path) -> None:
         load_dataset(spec, positive="yes")
     with pytest.raises(FileNotFoundError, match=r"absent\.csv"):
         load_dataset(f"csv:{small_csv.parent / 'absent.csv'}", label="approved", positive="yes")
+
+
+def test_csv_leaves_out_rows_without_a_label_and_refuses_a_positive_that_matches_none(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "book.csv"
+    path.write_text("income,status\n1,good\n9,\n2,bad\n3,good\n")
+    with pytest.warns(UserWarning, match="1 of 4 rows have no 'status' value"):
+        loaded = load_dataset(f"csv:{path}", label="status", positive="good")
+    np.testing.assert_array_equal(loaded.y, [1, 0, 1])
+    # Standardised over the labelled rows only: the unlabelled 9 is in no statistic.
+    kept = np.array([1.0, 2.0, 3.0])
+    np.testing.assert_allclose(loaded.X[:, 0], (kept - kept.mean()) / kept.std(), rtol=1e-6)
+    with (
+        pytest.warns(UserWarning),
+        pytest.raises(ValueError, match=r"'Good' matches no row.*'bad', 'good'"),
+    ):
+        load_dataset(f"csv:{path}", label="status", positive="Good")
+    one_class = tmp_path / "one_class.csv"
+    one_class.write_text("income,status\n1,good\n2,good\n")
+    with pytest.raises(ValueError, match="matches every row"):
+        load_dataset(f"csv:{one_class}", label="status", positive="good")
+
+
+def test_csv_reads_tabs_and_latin1_and_takes_infinity_as_missing(tmp_path: Path) -> None:
+    path = tmp_path / "export.csv"
+    rows = ["ville\trevenu\tok", "Béziers\t10\toui", "Lyon\tinf\tnon", "Lyon\t30\toui"]
+    path.write_bytes("\n".join([*rows, "Béziers\t20\tnon", ""]).encode("latin-1"))
+    loaded = load_dataset(f"csv:{path}", label="ok", positive="oui")
+    assert loaded.feature_names == ["revenu", "ville=Béziers", "ville=Lyon"]
+    np.testing.assert_array_equal(loaded.y, [1, 0, 1, 0])
+    # The infinity is missing: the mean of 10, 30 and 20, so 0 once standardised.
+    np.testing.assert_allclose(loaded.X[:, 0], [-np.sqrt(2), 0.0, np.sqrt(2), 0.0], rtol=1e-6)
+
+
+def test_csv_caps_the_categories_of_an_identifier_or_free_text_column(tmp_path: Path) -> None:
+    # 40 loan ids seen once, 34 purposes seen twice each and one seen four times: the ids
+    # all share "(other)", the purposes keep the 32 most frequent (ties in sorted order).
+    purposes = ["car"] * 4 + [f"p{k:02d}" for k in range(34) for _ in range(2)]
+    rows = [f"id{k},{purpose},{k % 2}" for k, purpose in enumerate(purposes[:40])]
+    rows += [f"id{k},{purpose},{k % 2}" for k, purpose in enumerate(purposes[40:], start=40)]
+    path = tmp_path / "ids.csv"
+    path.write_text("loan_id,purpose,paid\n" + "\n".join(rows) + "\n")
+    loaded = load_dataset(f"csv:{path}", label="paid", positive="1")
+    assert [name for name in loaded.feature_names if name.startswith("loan_id")] == [
+        "loan_id=(other)"
+    ]
+    kept = [name for name in loaded.feature_names if name.startswith("purpose=")]
+    assert kept == ["purpose=(other)", "purpose=car"] + [f"purpose=p{k:02d}" for k in range(31)]
+    other = loaded.feature_names.index("purpose=(other)")
+    assert loaded.X[:, other].sum() == 6  # p31, p32 and p33, twice each
 
 
 def test_unknown_spec_lists_names() -> None:
