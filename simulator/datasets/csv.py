@@ -124,7 +124,9 @@ def read_table(path: Path, label: str) -> pd.DataFrame:
         try:
             with path.open(encoding=encoding, newline="") as handle:
                 sample = handle.read(SNIFF_BYTES)
-                separator = csv.Sniffer().sniff(sample, delimiters=CSV_SEPARATORS).delimiter
+            # Whole lines only: a line cut short would look like one with fewer fields.
+            sample = sample[: sample.rfind("\n") + 1] or sample
+            separator = csv.Sniffer().sniff(sample, delimiters=CSV_SEPARATORS).delimiter
             return pd.read_csv(path, sep=separator, encoding=encoding, dtype={label: str})
         except UnicodeDecodeError:
             continue
