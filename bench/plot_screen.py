@@ -18,7 +18,8 @@ L2 ladder, the share of batches each candidate decided, the selected L2 at a few
 the final scores (``l2_*``). ``--trap`` instead runs the XOR trap that
 ``tests/simulator/test_protocol.py`` asks PLOT's default to escape (seeds 0-4, 45 batches), for
 any policy spec. A ``csv:PATH`` book takes ``--label``, ``--positive`` and ``--drop`` as the
-experiment runner does.
+experiment runner does. ``NAME@ROWS`` (``adult@3000``) replays a fixed ``ROWS``-row subset of a
+book, a lender's small book (:func:`small_book`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ from typing import Any
 import numpy as np
 import torch
 from tqdm import tqdm
+
+from simulator.datasets import Dataset
 
 # data set, policy spec, seed, T, start, and a csv book's (label, positive, drop)
 Job = tuple[str, str, int, int, str, tuple[str | None, str | None, str]]
@@ -51,9 +54,10 @@ def run(job: Job) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     dataset_name, spec, seed, steps, start, (label, positive, drop) = job
+    book, _, rows = dataset_name.partition("@")
     algorithm, params = parse_policy(spec, {})
     args = Args(
-        datasets=dataset_name,
+        datasets=book,
         steps=steps,
         batch=32,
         start=start,
@@ -61,7 +65,7 @@ def run(job: Job) -> dict[str, Any]:
         positive=positive,
         drop=drop,
     )
-    dataset = load(args, dataset_name)
+    dataset = small_book(load(args, book), int(rows)) if rows else load(args, book)
     no_baseline = Baseline(np.zeros(len(dataset.y), bool), 0.0)
     # simulator.runs.run_in_process, step for step, holding on to the policy to trace PLOT's
     # selected L2 candidate (l2_candidates > 1) after each decide
@@ -107,6 +111,29 @@ def run(job: Job) -> dict[str, Any]:
         }
     return {"dataset": dataset_name, "policy": spec, "seed": seed, "steps": steps,
             "start": start, **{k: record.get(k) for k in keep}, **trace}  # fmt: skip
+
+
+def small_book(dataset: Dataset, rows: int) -> Dataset:
+    """A lender's small book: ``rows`` rows of ``dataset`` drawn without replacement, the same
+    ones for every seed and policy (``default_rng(rows)``). Replayed with replacement, each
+    applicant then comes back about ``T B / rows`` times, as on the small books of ``make
+    heldout``, which no study round may use.
+
+    >>> from simulator.datasets import load_dataset
+    >>> book = small_book(load_dataset("xor"), 50)
+    >>> book.name, book.X.shape
+    ('xor@50', (50, 2))
+    """
+    if not 0 < rows <= len(dataset.y):
+        raise ValueError(f"{dataset.name} has {len(dataset.y)} rows, cannot keep {rows}")
+    keep = np.sort(np.random.default_rng(rows).choice(len(dataset.y), rows, replace=False))
+    return Dataset(
+        name=f"{dataset.name}@{rows}",
+        X=np.ascontiguousarray(dataset.X[keep]),
+        y=dataset.y[keep],
+        feature_names=dataset.feature_names,
+        mu=None if dataset.mu is None else dataset.mu[keep],
+    )
 
 
 def trap(specs: list[str]) -> str:
