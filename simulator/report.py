@@ -139,6 +139,45 @@ def best_of_grid(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def rank_table(records: list[dict[str, Any]]) -> str:
+    """Each policy's rank by mean reward (1 = the most) in every column, and its mean rank.
+
+    A column is a data set in one start, delay and order. Only the policies run in every
+    column are ranked, so that every rank is out of the same field; "" with fewer than two
+    columns. A ``csv:`` book is named by its file's stem.
+
+    Examples
+    --------
+    >>> runs = [{"dataset": d, "policy": p, "seed": 0, "reward": r}
+    ...         for d, p, r in [("a", "x", 5), ("a", "y", 7), ("csv:/b/book.csv", "x", 3),
+    ...                         ("csv:/b/book.csv", "y", 1), ("a", "z", 9)]]
+    >>> print(rank_table(runs))
+    | policy | a | book | mean rank |
+    |---|---|---|---|
+    | x | 2 | 1 | 1.5 |
+    | y | 1 | 2 | 1.5 |
+    <BLANKLINE>
+    """
+    means: dict[str, dict[str, float]] = defaultdict(dict)
+    for (dataset, _), runs in group_runs(records).items():
+        first = runs[0]
+        book = Path(dataset[4:]).stem if dataset.startswith("csv:") else dataset
+        column = book + run_label({**first, "policy": ""})
+        means[column][first["policy"]] = float(np.mean([r["reward"] for r in runs]))
+    if len(means) < 2:
+        return ""
+    common = set.intersection(*(set(rewards) for rewards in means.values()))
+    ranks: dict[str, list[int]] = {policy: [] for policy in common}
+    for rewards in means.values():
+        for rank, policy in enumerate(sorted(common, key=lambda p: -rewards[p]), start=1):
+            ranks[policy].append(rank)
+    lines = ["| policy | " + " | ".join(means) + " | mean rank |", "|---" * (len(means) + 2) + "|"]
+    for policy in sorted(common, key=lambda p: (np.mean(ranks[p]), p)):
+        cells = " | ".join(str(rank) for rank in ranks[policy])
+        lines.append(f"| {policy} | {cells} | {np.mean(ranks[policy]):.1f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _number(value: float | None, digits: int = 3) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
@@ -249,6 +288,10 @@ def write_report(records: list[dict[str, Any]], out: Path, title: str, command: 
         "",
     ]
     text += [summary_table(records), "Best variant per algorithm:", "", best_of_grid(records)]
+    ranks = rank_table(records)
+    if ranks:
+        text += ["Rank by mean reward (1 = the most), among the policies run in every column:"]
+        text += ["", ranks]
     controls = controls_tables(records)
     if controls:
         text += ["## Lending controls", "", controls]

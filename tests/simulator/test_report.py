@@ -91,3 +91,32 @@ def test_the_pseudo_label_figure_has_a_panel_per_plot_run_only(tmp_path: Path):
     write_report(records, tmp_path, "t", "cmd")
     # 4 x 3.2 inches per panel at 110 dpi: one column (plot), two rows (adult, bank)
     assert Image.open(tmp_path / "pseudo_labels.png").size == (440, 704)
+
+
+def test_the_rank_table_ranks_each_start_of_each_book_apart_and_only_common_policies(
+    tmp_path: Path,
+):
+    # greedy leads cold on both books, plot from the incumbent's book; egreedy ran on one book
+    # only, so it is in no column (else the ranks would be out of different fields)
+    rewards = {
+        ("synthetic", "cold", "greedy"): 9.0,
+        ("synthetic", "cold", "plot"): 5.0,
+        ("synthetic", "cold", "egreedy"): 7.0,
+        ("synthetic", "incumbent", "greedy"): 1.0,
+        ("synthetic", "incumbent", "plot"): 3.0,
+        ("csv:/books/german.csv", "cold", "greedy"): 4.0,
+        ("csv:/books/german.csv", "cold", "plot"): 2.0,
+    }
+    records = [
+        _record(seed, dataset=dataset, start=start, policy=policy, reward=reward + seed,
+                history=2000, incumbent_accept=0.3)
+        for (dataset, start, policy), reward in rewards.items()
+        for seed in (0, 1)
+    ]  # fmt: skip
+    write_report(records, tmp_path, "t", "cmd")
+    text = (tmp_path / "summary.md").read_text()
+    table = text[text.index("| policy | synthetic |") :]
+    assert table.splitlines()[0] == (
+        "| policy | synthetic | synthetic @ incumbent N=2000 F=0.3 | german | mean rank |"
+    )
+    assert _rows(table)[:2] == [["greedy", "1", "2", "1", "1.3"], ["plot", "2", "1", "2", "1.7"]]
