@@ -214,6 +214,36 @@ def table(
     return "\n".join(lines)
 
 
+def paired(records: list[dict[str, Any]], base: str) -> str:
+    """Markdown: each policy's reward minus ``base``'s on the same data set, start and seed,
+    mean over the seeds both ran and its standard error (sample std / sqrt(n)).
+
+    >>> runs = [{"dataset": "d", "policy": p, "seed": s, "reward": r}
+    ...         for p, s, r in [("b", 0, 10), ("b", 1, 20), ("v", 0, 13), ("v", 1, 21)]]
+    >>> paired(runs, "b").splitlines()[-1]
+    '| d | cold | v | 2 | 2.0 | 1.0 |'
+    """
+    reward = {
+        (r["dataset"], r.get("start", "cold"), r["policy"], r["seed"]): r["reward"] for r in records
+    }
+    cells: dict[tuple[str, str, str], list[float]] = defaultdict(list)
+    for (dataset, start, policy, seed), value in sorted(reward.items()):
+        other = reward.get((dataset, start, base, seed))
+        if policy != base and other is not None:
+            cells[(dataset, start, policy)].append(value - other)
+    lines = [
+        f"| data set | start | policy | seeds | mean of (policy - {base}) | standard error |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (dataset, start, policy), diffs in cells.items():
+        error = np.std(diffs, ddof=1) / math.sqrt(len(diffs)) if len(diffs) > 1 else math.nan
+        lines.append(
+            f"| {dataset} | {start} | {policy} | {len(diffs)} | {np.mean(diffs):.1f} "
+            f"| {error:.1f} |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--datasets", default="adult,bank,mnist")
@@ -234,6 +264,9 @@ def main() -> None:
     parser.add_argument(
         "--tail", type=float, help="also the mean of each cell's lowest fraction of seeds"
     )
+    parser.add_argument(
+        "--paired", metavar="POLICY", help="with --table: also each policy minus this, by seed"
+    )
     args = parser.parse_args()
     if args.trap:
         print(trap(args.policies.split(",")))
@@ -246,6 +279,8 @@ def main() -> None:
             if line.strip()
         ]
         print(table(records, args.stall, args.tail))
+        if args.paired:
+            print("\n" + paired(records, args.paired))
         return
     jobs: list[Job] = [
         (dataset, spec, int(seed), args.steps, args.start, (args.label, args.positive, args.drop))
