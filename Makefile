@@ -124,16 +124,15 @@ TAIWAN_ARGS       = --datasets csv:$(HELDOUT_DIR)/uci_credit_card.csv --label de
 	--positive 0 $(HELDOUT_POLICIES)
 $(HELDOUT_DIR)/%.csv: | $(DEV)
 	$(PY) bench/heldout_books.py $* --out $@
+# One book, cold and from an incumbent's book: $(1) its experiment arguments, $(2) the folder.
+define heldout_book
+	$(PY) -m simulator experiment $(1) --out $(2)/cold
+	$(PY) -m simulator experiment $(1) $(INCUMBENT_ARGS) --out $(2)/incumbent
+endef
 heldout: $(DEV) $(addprefix $(HELDOUT_DIR)/,germancredit.csv credit_data.csv uci_credit_card.csv)
-	$(PY) -m simulator experiment $(HELDOUT_ARGS) --out $(HELDOUT_DIR)/cold
-	$(PY) -m simulator experiment $(HELDOUT_ARGS) $(INCUMBENT_ARGS) \
-		--out $(HELDOUT_DIR)/incumbent
-	$(PY) -m simulator experiment $(CREDIT_ARGS) --out $(HELDOUT_DIR)/credit_data/cold
-	$(PY) -m simulator experiment $(CREDIT_ARGS) $(INCUMBENT_ARGS) \
-		--out $(HELDOUT_DIR)/credit_data/incumbent
-	$(PY) -m simulator experiment $(TAIWAN_ARGS) --out $(HELDOUT_DIR)/uci_credit_card/cold
-	$(PY) -m simulator experiment $(TAIWAN_ARGS) $(INCUMBENT_ARGS) \
-		--out $(HELDOUT_DIR)/uci_credit_card/incumbent
+	$(call heldout_book,$(HELDOUT_ARGS),$(HELDOUT_DIR))
+	$(call heldout_book,$(CREDIT_ARGS),$(HELDOUT_DIR)/credit_data)
+	$(call heldout_book,$(TAIWAN_ARGS),$(HELDOUT_DIR)/uci_credit_card)
 
 ## The PLOT study's screen (docs/RESULTS.md): the variants on seeds 100-101, which no reported
 ## table uses, so that the default is not chosen on the seeds it is judged on. Reward only (no

@@ -14,6 +14,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from simulator.datasets import CSV_PREFIX
+
 
 def _mean_std(values: list[float | None]) -> str:
     present = [v for v in values if v is not None]
@@ -49,6 +51,11 @@ def run_label(record: dict[str, Any]) -> str:
     if record.get("order", "iid") != "iid":
         label += f" @ order {record['order']}"
     return label
+
+
+def _scenario(record: dict[str, Any]) -> str:
+    """The start, delay and order of a run: its label less the policy's name ("" if cold)."""
+    return run_label({**record, "policy": ""})
 
 
 def group_runs(records: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, Any]]]:
@@ -129,8 +136,7 @@ def best_of_grid(records: list[dict[str, Any]]) -> str:
     best: dict[tuple[str, ...], tuple[float, str]] = {}
     for (dataset, label), runs in group_runs(records).items():
         first = runs[0]
-        # the algorithm within one start, delay and order (the label less the policy's name)
-        key = (dataset, first["algorithm"], run_label({**first, "policy": ""}))
+        key = (dataset, first["algorithm"], _scenario(first))
         mean = float(np.mean([r["regret"] for r in runs]))
         if key not in best or mean < best[key][0]:
             best[key] = (mean, label)
@@ -161,8 +167,8 @@ def rank_table(records: list[dict[str, Any]]) -> str:
     means: dict[str, dict[str, float]] = defaultdict(dict)
     for (dataset, _), runs in group_runs(records).items():
         first = runs[0]
-        book = Path(dataset[4:]).stem if dataset.startswith("csv:") else dataset
-        column = book + run_label({**first, "policy": ""})
+        book = Path(dataset[len(CSV_PREFIX) :]).stem if dataset.startswith(CSV_PREFIX) else dataset
+        column = book + _scenario(first)
         means[column][first["policy"]] = float(np.mean([r["reward"] for r in runs]))
     if len(means) < 2:
         return ""

@@ -96,10 +96,11 @@ def load_csv(
 
     label_text = table[label].astype(str).str.strip()
     y = (label_text == str(positive).strip()).to_numpy(dtype=np.int64)
-    if not 0 < y.sum() < len(y):
+    n_positive = int(y.sum())
+    if not 0 < n_positive < len(y):
         seen = sorted(label_text.unique())
         shown = ", ".join(repr(value) for value in seen[:10]) + (", ..." if len(seen) > 10 else "")
-        matches = "no row" if y.sum() == 0 else "every row"
+        matches = "no row" if n_positive == 0 else "every row"
         raise ValueError(
             f"{path}: positive value {positive!r} matches {matches} of column {label!r}; "
             f"its values: {shown}"
@@ -126,11 +127,11 @@ def read_table(path: Path, label: str) -> pd.DataFrame:
                 sample = handle.read(SNIFF_BYTES)
             # Whole lines only: a line cut short would look like one with fewer fields.
             sample = sample[: sample.rfind("\n") + 1] or sample
-            separator = csv.Sniffer().sniff(sample, delimiters=CSV_SEPARATORS).delimiter
+            try:
+                separator = csv.Sniffer().sniff(sample, delimiters=CSV_SEPARATORS).delimiter
+            except csv.Error:  # one column, or a sample the sniffer cannot read: the comma
+                separator = ","
             return pd.read_csv(path, sep=separator, encoding=encoding, dtype={label: str})
-        except UnicodeDecodeError:
+        except UnicodeDecodeError:  # also where the sample decoded and a later line does not
             continue
-        except csv.Error:
-            # One column, or a sample the sniffer cannot read: let pandas take the comma.
-            return pd.read_csv(path, encoding=encoding, dtype={label: str})
     raise AssertionError("unreachable: Latin-1 decodes every byte")
