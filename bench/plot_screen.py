@@ -97,7 +97,7 @@ def run(job: Job) -> dict[str, Any]:
     )
     trace = {}
     if selected:  # the candidates' L2, the share of batches each decided, the selection's path
-        ladder = policy.l2_ladder()  # type: ignore[attr-defined]
+        ladder = policy.l2_strengths()  # type: ignore[attr-defined]
         counts = np.bincount(selected, minlength=len(ladder))
         trace = {
             "l2_ladder": ladder,

@@ -26,7 +26,7 @@ from service.policies import POLICIES, Policy, hyper_parameter_names, make_polic
 from service.policies.errors import ParameterError
 from service.policies.neural_linucb import NeuralLinUCB
 from service.policies.neuralucb import NeuralUCB
-from service.policies.plot import PLOT
+from service.policies.plot import L2_LADDERS, PLOT
 from service.policies.trainer import OPTIMIZERS
 
 PARAMS_LOC: Loc = ("body", "params")
@@ -111,6 +111,7 @@ PARAM_CHOICES: dict[str, tuple[str, ...]] = {
     "schedule": ("linear", "exponential"),
     "coin": ("constant", "decay", "gap"),
     "l2_score": ("log_loss", "reward"),
+    "l2_ladder": L2_LADDERS,
     "optimizer": OPTIMIZERS,
 }
 

@@ -12,6 +12,8 @@ from service.policies.base import Decisions, Policy
 from service.policies.errors import ParameterError
 from service.policies.network import MLP
 
+L2_LADDERS = ("zero_then_up", "down")  # l2_ladder's choices
+
 
 class PLOT(Policy):
     """Decide with a clone of the base model trained to be optimistic about a few rejects.
@@ -175,6 +177,11 @@ class PLOT(Policy):
         weights and score are in the checkpoint. Not the default: on the selection seeds
         (docs/results/study/round3.md) log-loss chose 1e-3 nearly throughout and never 0, which
         paid on Adult and cost on Bank and MNIST.
+    l2_ladder
+        The candidates' L2 with ``l2_candidates > 1``: ``"zero_then_up"`` (the default), the
+        ladder above; ``"down"``, decades below ``weight_decay``,
+        ``lambda_k = weight_decay 10^-(k-1)`` (``K = 2`` at the default 0.1: {0.1, 0.01}),
+        so that every candidate is regularised and the choice is one of strength.
     l2_score
         What ``L_k`` sums over the outcomes with ``l2_candidates > 1``: ``"log_loss"`` (the
         default), ``BCE(f_{theta_k}(x), y)`` as above, a proper scoring rule of the probability;
@@ -250,6 +257,7 @@ class PLOT(Policy):
         nu: float | None = None,
         l2_candidates: int = 1,
         l2_score: str = "log_loss",
+        l2_ladder: str = "zero_then_up",
         hidden: int = 40,
         lr: float = 0.01,
         steps: int = 100,
@@ -296,13 +304,19 @@ class PLOT(Policy):
             raise ValueError(f"l2_candidates must be an integer >= 1, got {l2_candidates!r}")
         if l2_score not in ("log_loss", "reward"):
             raise ValueError(f"l2_score must be 'log_loss' or 'reward', got {l2_score!r}")
+        if l2_ladder not in L2_LADDERS:
+            raise ValueError(f"l2_ladder must be one of {L2_LADDERS}, got {l2_ladder!r}")
         if l2_candidates > 1 and not weight_decay > 0:
             raise ParameterError(
                 "l2_candidates > 1 needs weight_decay > 0 (the ladder's unit)",
                 "l2_candidates",
                 "weight_decay",
             )
-        if l2_candidates > 2 and weight_decay * 10 ** (l2_candidates - 2) > 10:
+        if (
+            l2_ladder == "zero_then_up"
+            and l2_candidates > 2
+            and weight_decay * 10 ** (l2_candidates - 2) > 10
+        ):
             raise ParameterError(
                 f"l2_candidates={l2_candidates} puts the ladder's top L2 "
                 f"{weight_decay * 10 ** (l2_candidates - 2):g} above 10",
@@ -330,6 +344,7 @@ class PLOT(Policy):
         self.nu = nu
         self.l2_candidates = l2_candidates
         self.l2_score = l2_score
+        self.l2_ladder = l2_ladder
         # NeuralUCB's diagonal design of the labelled gradient features (ridge 1), if nu is set
         self._z_diag = torch.ones_like(self._model.theta) if nu is not None else None
         self._optimistic_model = self._model
@@ -354,14 +369,17 @@ class PLOT(Policy):
         # log-loss; self._model is the selected one
         self._candidates = [self._model]
         self._candidate_trainers = [self._trainer]
-        for l2 in self.l2_ladder()[1:]:
+        for l2 in self.l2_strengths()[1:]:
             self._candidates.append(self._model.clone())
             self._candidate_trainers.append(self._trainer_with(l2, prior))
         self._l2_loss = torch.zeros(l2_candidates, dtype=torch.float64)
         self._selected = 0
 
-    def l2_ladder(self) -> list[float]:
-        """The candidates' L2: ``weight_decay``, 0, then ``weight_decay x 10^(k-2)``."""
+    def l2_strengths(self) -> list[float]:
+        """The candidates' L2, by ``l2_ladder``: ``weight_decay``, 0, then
+        ``weight_decay x 10^(k-2)``; or ``weight_decay x 10^-(k-1)``."""
+        if self.l2_ladder == "down":
+            return [self.weight_decay / 10**k for k in range(self.l2_candidates)]
         ladder = [self.weight_decay, 0.0]
         ladder += [self.weight_decay * 10 ** (k - 2) for k in range(3, self.l2_candidates + 1)]
         return ladder[: self.l2_candidates]
@@ -369,7 +387,7 @@ class PLOT(Policy):
     @property
     def selected_l2(self) -> float:
         """The L2 of the base model that decides the next batch (``weight_decay`` if K = 1)."""
-        return self.l2_ladder()[self._selected]
+        return self.l2_strengths()[self._selected]
 
     def _fit(self) -> None:
         if self._screen is not None:

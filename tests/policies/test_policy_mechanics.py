@@ -285,7 +285,7 @@ def test_l2_candidates_share_minibatches_and_differ_only_in_their_l2():
     fit's would (the coins after it are the same)."""
     single, _ = _labelled_plot(epsilon=0.5, weight_decay=1e-4)
     several, _ = _labelled_plot(epsilon=0.5, weight_decay=1e-4, l2_candidates=3)
-    assert several.l2_ladder() == [1e-4, 0.0, 1e-3]
+    assert several.l2_strengths() == [1e-4, 0.0, 1e-3]
     X = single._buffer.labelled_X
     a, b = single.decide(X), several.decide(X)
     assert several._selected == 0  # no outcome scored yet: the configured L2
@@ -376,9 +376,19 @@ def test_l2_candidates_and_their_scores_survive_a_checkpoint():
         assert torch.equal(net.theta, twin.theta)
 
 
+def test_l2_ladder_down_keeps_every_candidate_regularised():
+    """``l2_ladder="down"``: decades below ``weight_decay``, each candidate trained with its own
+    decay under the base model's optimizer (AdamW by default)."""
+    policy = PLOT(2, l2_candidates=3, l2_ladder="down")
+    assert policy.l2_strengths() == pytest.approx([0.1, 0.01, 0.001])
+    assert [t.weight_decay for t in policy._candidate_trainers] == pytest.approx([0.1, 0.01, 0.001])
+    assert {t.optimizer for t in policy._candidate_trainers} == {"adamw"}
+
+
 @pytest.mark.parametrize(
     "params",
     [
+        {"l2_candidates": 2, "l2_ladder": "up"},
         {"l2_candidates": 0},
         {"l2_candidates": 2, "weight_decay": 0.0},
         {"l2_candidates": 8},  # the ladder would top at 1e-4 x 10^6 = 100
