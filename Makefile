@@ -82,6 +82,7 @@ bench: $(SIM)
 	$(PY) bench/bench_service.py
 	$(PY) bench/bench_reasons.py
 	$(PY) bench/bench_decide_split.py
+	$(PY) bench/bench_batched_seeds.py
 
 ## Several processes on one PostgreSQL (docs/BENCHMARKS.md): decide throughput with 1, 2 and 4
 ## processes, and the soak (3 processes, 8 clients, 20 SIGKILLs, then everything acknowledged
