@@ -188,6 +188,28 @@ class PLOT(Policy):
         ``"reward"``, the negated reward the candidate's own decision would have earned,
         ``-1[f_{theta_k}(x) >= 0] (2 y - 1)`` (lend: +1 repaid, -1 default; reject: 0), which
         scores only the side of the boundary, what the lender is paid for.
+    exploration_budget
+        ``alpha``, a loss budget for the exploration (None, the default: none). Each outcome
+        is booked, as it arrives, to the exploratory loans if the base model that decided its
+        batch rejects it (the clone lent where the base model would not: ``exploratory`` in
+        the decisions), else to the other loans; ``E_t`` and ``G_t`` are the two accounts'
+        realised rewards (+1 repaid, -1 default). PLOT pseudo-labels, in Algorithm 1's step 2,
+        only while the exploration has lost at most ``alpha`` of what the other loans earned::
+
+            E_t >= -(alpha max(G_t, 0) + c),    c = exploration_allowance
+
+        Otherwise the pseudo set is empty and the base model decides, until the other loans'
+        earnings raise the budget again or exploratory loans still out repay. The conservative
+        bandits' constraint (Wu et al., 2016) in a lender's terms: exploration is paid from
+        the profit it leaves, not from capital. Where the optimism's loans repay (the XOR trap:
+        the unseen repayers) the budget never binds. A loan is booked by the base model of
+        its outcome's arrival, which is the one that decided it when outcomes come before the
+        next decide (with delays, the base model may have moved on since). Rows learnt before
+        any model decided (the accept-all start, an imported history) are the other loans'.
+        Both accounts are in the checkpoint.
+    exploration_allowance
+        ``c``, what the exploration may lose before the other loans have earned anything (32,
+        in loans: one batch of the paper's size), with ``exploration_budget``.
     hidden, lr, steps, batch_size, seed, weight_decay, optimizer
         The base network and its training, as in :class:`~service.policies.base.Policy`;
         here the base model trains with decoupled weight decay by default
@@ -258,6 +280,8 @@ class PLOT(Policy):
         l2_candidates: int = 1,
         l2_score: str = "log_loss",
         l2_ladder: str = "zero_then_up",
+        exploration_budget: float | None = None,
+        exploration_allowance: float = 32.0,
         hidden: int = 40,
         lr: float = 0.01,
         steps: int = 100,
@@ -304,6 +328,14 @@ class PLOT(Policy):
             raise ValueError(f"l2_candidates must be an integer >= 1, got {l2_candidates!r}")
         if l2_score not in ("log_loss", "reward"):
             raise ValueError(f"l2_score must be 'log_loss' or 'reward', got {l2_score!r}")
+        if exploration_budget is not None and not (0 <= exploration_budget < math.inf):
+            raise ValueError(
+                f"exploration_budget must be finite and >= 0 or None, got {exploration_budget}"
+            )
+        if not (0 <= exploration_allowance < math.inf):
+            raise ValueError(
+                f"exploration_allowance must be finite and >= 0, got {exploration_allowance}"
+            )
         if l2_ladder not in L2_LADDERS:
             raise ValueError(f"l2_ladder must be one of {L2_LADDERS}, got {l2_ladder!r}")
         if l2_candidates > 1 and not weight_decay > 0:
@@ -345,6 +377,10 @@ class PLOT(Policy):
         self.l2_candidates = l2_candidates
         self.l2_score = l2_score
         self.l2_ladder = l2_ladder
+        self.exploration_budget = exploration_budget
+        self.exploration_allowance = exploration_allowance
+        # the realised rewards of the exploratory loans and of the others (exploration_budget)
+        self._exploration_accounts = torch.zeros(2, dtype=torch.float64)
         # NeuralUCB's diagonal design of the labelled gradient features (ridge 1), if nu is set
         self._z_diag = torch.ones_like(self._model.theta) if nu is not None else None
         self._optimistic_model = self._model
@@ -417,6 +453,8 @@ class PLOT(Policy):
             self._clone_trainer = self._candidate_trainers[self._selected]
 
     def learn(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
+        if self.exploration_budget is not None:
+            self._book_outcomes(self._as_features(X), torch.as_tensor(y).reshape(-1))
         if self.l2_candidates > 1 and self._version > 0:
             # score each candidate on outcomes it has not been trained on (prequential)
             features = self._as_features(X)
@@ -432,13 +470,34 @@ class PLOT(Policy):
                 self._l2_loss[k] += loss
         super().learn(X, y)
 
+    def _book_outcomes(self, X: torch.Tensor, y: torch.Tensor) -> None:
+        """Add the outcomes' rewards to the exploratory loans' account (the base model rejects
+        them) or the other loans' (``exploration_budget``)."""
+        reward = 2 * y.double() - 1
+        explored = (
+            self._model.logits(X) < 0
+            if self._version > 0  # else no model decided them: the accept-all start, a history
+            else torch.zeros(len(reward), dtype=torch.bool)
+        )
+        self._exploration_accounts[0] += reward[explored].sum()
+        self._exploration_accounts[1] += reward[~explored].sum()
+
+    def _may_explore(self) -> bool:
+        """Whether the exploration's losses are within ``exploration_budget`` (or no budget)."""
+        if self.exploration_budget is None:
+            return True
+        explored, other = (float(account) for account in self._exploration_accounts)
+        return explored >= -(self.exploration_budget * max(other, 0.0) + self.exploration_allowance)
+
     def _decide(self, X: torch.Tensor) -> Decisions:
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
         base_logits = self._model.logits(X)
         coin = torch.from_numpy(self._rng.random(len(X)) < self._coin_probability(base_logits))
-        # 2. pseudo set: the coin-selected candidates (base rejects within the margin)
+        # 2. pseudo set: the coin-selected candidates (base rejects within the margin), while
+        # the exploration is within its budget
         screen_logits = base_logits if self._screen is None else self._screen.logits(X)
         pseudo = coin & self._pseudo_candidates(X, base_logits, screen_logits)
+        pseudo &= self._may_explore()
         if not pseudo.any():  # the clone of an empty pseudo set is the base model
             self._optimistic_model = self._model
             return Decisions.from_logits(base_logits, base_logits, pseudo)
@@ -499,6 +558,8 @@ class PLOT(Policy):
             state["screen_theta"] = self._screen.theta.clone()
         if self._z_diag is not None:
             state["z_diag"] = self._z_diag.clone()
+        if self.exploration_budget is not None:
+            state["exploration_accounts"] = self._exploration_accounts.clone()
         if self.l2_candidates > 1:
             state["l2_thetas"] = torch.stack([net.theta.clone() for net in self._candidates])
             state["l2_loss"] = self._l2_loss.clone()
@@ -510,6 +571,8 @@ class PLOT(Policy):
             self._screen.theta.copy_(state["screen_theta"])
         if self._z_diag is not None:
             self._z_diag.copy_(state["z_diag"])
+        if self.exploration_budget is not None:
+            self._exploration_accounts.copy_(state["exploration_accounts"])
         if self.l2_candidates > 1:
             for net, theta in zip(self._candidates, state["l2_thetas"], strict=True):
                 net.theta.copy_(theta)

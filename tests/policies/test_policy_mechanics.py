@@ -591,3 +591,69 @@ def test_laplaces_margin_tightens_to_the_plain_margin_as_labels_arrive():
         assert bool((plain <= expected).all())
         loosened.append(int((expected & ~plain).sum()))
     assert loosened[0] > loosened[1] >= 0
+
+
+# -- round 16: a loss budget for the exploration ---------------------------------------------
+
+
+def _budgeted_plot(**params) -> tuple[PLOT, torch.Tensor]:
+    """A PLOT policy whose base model rejects one cluster (30% repaid) and lends to the other
+    (80%), and a batch of both."""
+    rng = np.random.default_rng(5)
+    X = np.concatenate([rng.normal(0.0, 0.3, (40, 2)), rng.normal(3.0, 0.3, (40, 2))])
+    y = np.concatenate([rng.random(40) < 0.3, rng.random(40) < 0.8]).astype(np.int64)
+    policy = PLOT(2, seed=2, **SMALL, clone_steps=15, **params)
+    policy.learn(X.astype(np.float32), y)
+    batch = np.concatenate([rng.normal(0.0, 0.3, (8, 2)), rng.normal(3.0, 0.3, (8, 2))])
+    return policy, torch.tensor(batch, dtype=torch.float32)
+
+
+def test_exploration_budget_books_each_outcome_by_the_base_model_that_decided_it():
+    """Rows learnt before any model decided are the other loans'; after a decide, a row the
+    base model rejects is the exploration's, any other the other loans', each at +1 repaid and
+    -1 default."""
+    policy, late_X = _budgeted_plot(epsilon=0.0, exploration_budget=0.1)
+    history_reward = float((2 * policy._buffer.labelled_y - 1).sum())
+    assert policy._exploration_accounts.tolist() == [0.0, history_reward]
+    late_y = torch.tensor([1, 0] * 8)
+    policy.decide(late_X)  # fits the base model that decided these rows
+    rejected = policy._model.logits(late_X) < 0
+    assert rejected.any() and not rejected.all()
+    reward = (2 * late_y - 1).double()
+    before = policy._exploration_accounts.clone()
+    policy.learn(late_X, late_y)
+    assert policy._exploration_accounts.tolist() == pytest.approx(
+        [float(before[0] + reward[rejected].sum()), float(before[1] + reward[~rejected].sum())]
+    )
+
+
+def test_exploration_budget_empties_the_pseudo_set_once_spent_and_survives_a_checkpoint():
+    """Past the budget (the exploration lost more than alpha times the other loans' earnings
+    plus the allowance) nothing is pseudo-labelled and the base model decides the batch; within
+    it PLOT explores as without a budget. The accounts are in the checkpoint."""
+    within, X = _budgeted_plot(epsilon=1.0, exploration_budget=0.5, exploration_allowance=4)
+    unbounded, _ = _budgeted_plot(epsilon=1.0)
+    spent, losing = copy.deepcopy(within), copy.deepcopy(within)
+    within._exploration_accounts = torch.tensor([-8.0, 9.0], dtype=torch.float64)  # 8 <= 4.5 + 4
+    spent._exploration_accounts = torch.tensor([-8.6, 9.0], dtype=torch.float64)
+    # other loans that lost give no budget beyond the allowance, and take none from it
+    losing._exploration_accounts = torch.tensor([-3.5, -20.0], dtype=torch.float64)
+    free, none, bounded = within.decide(X), spent.decide(X), unbounded.decide(X)
+    assert free.pseudo_labelled.any() and losing.decide(X).pseudo_labelled.any()
+    np.testing.assert_array_equal(free.p_decide, bounded.p_decide)
+    assert not none.pseudo_labelled.any()
+    np.testing.assert_array_equal(none.p_decide, none.p_base)
+    state = spent.state_dict()
+    assert state["exploration_accounts"].tolist() == [-8.6, 9.0]
+    restored, _ = _budgeted_plot(epsilon=1.0, exploration_budget=0.5, exploration_allowance=4)
+    restored.load_state_dict(state)
+    assert restored._exploration_accounts.tolist() == [-8.6, 9.0]
+    assert "exploration_accounts" not in unbounded.state_dict()  # no budget: checkpoints as before
+
+
+@pytest.mark.parametrize(
+    "params", [{"exploration_budget": -0.1}, {"exploration_allowance": math.inf}]
+)
+def test_exploration_budget_refuses_what_it_cannot_mean(params):
+    with pytest.raises(ValueError):
+        PLOT(2, **params)
