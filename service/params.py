@@ -71,8 +71,9 @@ class Interval:
 # - l2_candidates <= 7: PLOT's ladder tops at weight_decay x 10^(K-2), which must stay <= 10 (the
 #   constructor refuses more: 7 is the most a weight_decay of 1e-4 allows), and each
 #   candidate is another base fit per decide.
-# - exploration_budget <= 1e6, exploration_allowance <= 1e9: a share of the earnings and a sum of
-#   rewards, kept in float64; beyond these the budget never binds, which null already says.
+# - loss_budget <= 1e6, loss_allowance <= 1e9: a share of the earnings and a sum of rewards,
+#   kept in float64; a budget that large stops nothing once the other loans have earned, and an
+#   allowance that large stops nothing at all, which null already says.
 PARAM_DOMAINS: dict[str, Interval] = {
     "hidden": Interval(1, 4096),
     "batch_size": Interval(1, 4096),
@@ -99,8 +100,8 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "lam": Interval(1e-6, 1e6),
     "gamma": Interval(0, 1e6, open_low=True),
     "l2_candidates": Interval(1, 7),
-    "exploration_budget": Interval(0, 1e6),
-    "exploration_allowance": Interval(0, 1e9),
+    "loss_budget": Interval(0, 1e6),
+    "loss_allowance": Interval(0, 1e9),
 }
 # Where a name means something else in one family: PLOT's nu is a band of NeuralUCB widths
 # (null: none), which must be positive; NeuralUCB's nu may be 0 (no bonus).

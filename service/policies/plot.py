@@ -161,7 +161,8 @@ class PLOT(Policy):
         ``K >= 2`` PLOT chooses the base model's L2 online by prequential model selection
         (Dawid 1984): ``K`` networks from the same initial weights, with the L2 ladder
         ``lambda_1 = weight_decay``, ``lambda_2 = 0``, ``lambda_k = weight_decay 10^(k-2)``
-        (``k >= 3``; ``K = 3`` at ``weight_decay=1e-4`` is {1e-4, 0, 1e-3}), are each
+        (``k >= 3``; ``K = 3`` at ``weight_decay=1e-4`` is {1e-4, 0, 1e-3}; ``l2_ladder``
+        gives another), are each
         fitted ``steps`` steps every decide on the same minibatches. Each outcome ``(x, y)``
         is scored, as it arrives, by every candidate's prediction of it, which is out of
         sample (the candidates were last fitted before ``y`` was known; with delayed outcomes
@@ -188,15 +189,16 @@ class PLOT(Policy):
         ``"reward"``, the negated reward the candidate's own decision would have earned,
         ``-1[f_{theta_k}(x) >= 0] (2 y - 1)`` (lend: +1 repaid, -1 default; reject: 0), which
         scores only the side of the boundary, what the lender is paid for.
-    exploration_budget
-        ``alpha``, a loss budget for the exploration (None, the default: none). Each outcome
-        is booked, as it arrives, to the exploratory loans if the base model that decided its
-        batch rejects it (the clone lent where the base model would not: ``exploratory`` in
-        the decisions), else to the other loans; ``E_t`` and ``G_t`` are the two accounts'
-        realised rewards (+1 repaid, -1 default). PLOT pseudo-labels, in Algorithm 1's step 2,
-        only while the exploration has lost at most ``alpha`` of what the other loans earned::
+    loss_budget
+        ``alpha``, a budget for the exploration's realised losses (None, the default: none).
+        Each outcome is booked, as it arrives, to the exploratory loans if the base model
+        that decided its batch rejects it (the clone lent where the base model would not:
+        ``exploratory`` in the decisions), else to the other loans; ``E_t`` and ``G_t`` are
+        the two accounts' realised rewards (+1 repaid, -1 default). PLOT pseudo-labels, in
+        Algorithm 1's step 2, only while the exploration has lost at most ``alpha`` of what
+        the other loans earned::
 
-            E_t >= -(alpha max(G_t, 0) + c),    c = exploration_allowance
+            E_t >= -(alpha max(G_t, 0) + c),    c = loss_allowance
 
         Otherwise the pseudo set is empty and the base model decides, until the other loans'
         earnings raise the budget again or exploratory loans still out repay. The conservative
@@ -205,11 +207,14 @@ class PLOT(Policy):
         the unseen repayers) the budget never binds. A loan is booked by the base model of
         its outcome's arrival, which is the one that decided it when outcomes come before the
         next decide (with delays, the base model may have moved on since). Rows learnt before
-        any model decided (the accept-all start, an imported history) are the other loans'.
-        Both accounts are in the checkpoint.
-    exploration_allowance
+        any model decided (the accept-all start, a history imported first) are the other
+        loans'. Limitation: every row learnt after the first decide is booked the same way,
+        so a loan book imported later, or a shadow policy's incumbent loans, would be booked
+        as if this policy had decided them; the option is a study variant (round 16, not
+        adopted), not meant for those. Both accounts are in the checkpoint.
+    loss_allowance
         ``c``, what the exploration may lose before the other loans have earned anything (32,
-        in loans: one batch of the paper's size), with ``exploration_budget``.
+        in loans: one batch of the paper's size), with ``loss_budget``.
     hidden, lr, steps, batch_size, seed, weight_decay, optimizer
         The base network and its training, as in :class:`~service.policies.base.Policy`;
         here the base model trains with decoupled weight decay by default
@@ -280,8 +285,8 @@ class PLOT(Policy):
         l2_candidates: int = 1,
         l2_score: str = "log_loss",
         l2_ladder: str = "zero_then_up",
-        exploration_budget: float | None = None,
-        exploration_allowance: float = 32.0,
+        loss_budget: float | None = None,
+        loss_allowance: float = 32.0,
         hidden: int = 40,
         lr: float = 0.01,
         steps: int = 100,
@@ -328,14 +333,10 @@ class PLOT(Policy):
             raise ValueError(f"l2_candidates must be an integer >= 1, got {l2_candidates!r}")
         if l2_score not in ("log_loss", "reward"):
             raise ValueError(f"l2_score must be 'log_loss' or 'reward', got {l2_score!r}")
-        if exploration_budget is not None and not (0 <= exploration_budget < math.inf):
-            raise ValueError(
-                f"exploration_budget must be finite and >= 0 or None, got {exploration_budget}"
-            )
-        if not (0 <= exploration_allowance < math.inf):
-            raise ValueError(
-                f"exploration_allowance must be finite and >= 0, got {exploration_allowance}"
-            )
+        if loss_budget is not None and not (0 <= loss_budget < math.inf):
+            raise ValueError(f"loss_budget must be finite and >= 0 or None, got {loss_budget}")
+        if not (0 <= loss_allowance < math.inf):
+            raise ValueError(f"loss_allowance must be finite and >= 0, got {loss_allowance}")
         if l2_ladder not in L2_LADDERS:
             raise ValueError(f"l2_ladder must be one of {L2_LADDERS}, got {l2_ladder!r}")
         if l2_candidates > 1 and not weight_decay > 0:
@@ -377,10 +378,11 @@ class PLOT(Policy):
         self.l2_candidates = l2_candidates
         self.l2_score = l2_score
         self.l2_ladder = l2_ladder
-        self.exploration_budget = exploration_budget
-        self.exploration_allowance = exploration_allowance
-        # the realised rewards of the exploratory loans and of the others (exploration_budget)
-        self._exploration_accounts = torch.zeros(2, dtype=torch.float64)
+        self.loss_budget = loss_budget
+        self.loss_allowance = loss_allowance
+        # the realised rewards of the exploratory loans, E_t, and of the others, G_t (loss_budget)
+        self._exploration_reward = 0.0
+        self._other_reward = 0.0
         # NeuralUCB's diagonal design of the labelled gradient features (ridge 1), if nu is set
         self._z_diag = torch.ones_like(self._model.theta) if nu is not None else None
         self._optimistic_model = self._model
@@ -453,7 +455,7 @@ class PLOT(Policy):
             self._clone_trainer = self._candidate_trainers[self._selected]
 
     def learn(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
-        if self.exploration_budget is not None:
+        if self.loss_budget is not None:
             self._book_outcomes(self._as_features(X), torch.as_tensor(y).reshape(-1))
         if self.l2_candidates > 1 and self._version > 0:
             # score each candidate on outcomes it has not been trained on (prequential)
@@ -471,23 +473,23 @@ class PLOT(Policy):
         super().learn(X, y)
 
     def _book_outcomes(self, X: torch.Tensor, y: torch.Tensor) -> None:
-        """Add the outcomes' rewards to the exploratory loans' account (the base model rejects
-        them) or the other loans' (``exploration_budget``)."""
+        """Add the outcomes' rewards to ``E_t`` (the base model rejects them) or to ``G_t``
+        (``loss_budget``)."""
         reward = 2 * y.double() - 1
-        explored = (
+        base_rejects = (
             self._model.logits(X) < 0
             if self._version > 0  # else no model decided them: the accept-all start, a history
             else torch.zeros(len(reward), dtype=torch.bool)
         )
-        self._exploration_accounts[0] += reward[explored].sum()
-        self._exploration_accounts[1] += reward[~explored].sum()
+        self._exploration_reward += float(reward[base_rejects].sum())
+        self._other_reward += float(reward[~base_rejects].sum())
 
     def _may_explore(self) -> bool:
-        """Whether the exploration's losses are within ``exploration_budget`` (or no budget)."""
-        if self.exploration_budget is None:
+        """Whether the exploration's losses are within ``loss_budget`` (or there is none)."""
+        if self.loss_budget is None:
             return True
-        explored, other = (float(account) for account in self._exploration_accounts)
-        return explored >= -(self.exploration_budget * max(other, 0.0) + self.exploration_allowance)
+        budget = self.loss_budget * max(self._other_reward, 0.0) + self.loss_allowance
+        return self._exploration_reward >= -budget
 
     def _decide(self, X: torch.Tensor) -> Decisions:
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
@@ -558,8 +560,10 @@ class PLOT(Policy):
             state["screen_theta"] = self._screen.theta.clone()
         if self._z_diag is not None:
             state["z_diag"] = self._z_diag.clone()
-        if self.exploration_budget is not None:
-            state["exploration_accounts"] = self._exploration_accounts.clone()
+        if self.loss_budget is not None:
+            state["loss_accounts"] = torch.tensor(
+                [self._exploration_reward, self._other_reward], dtype=torch.float64
+            )
         if self.l2_candidates > 1:
             state["l2_thetas"] = torch.stack([net.theta.clone() for net in self._candidates])
             state["l2_loss"] = self._l2_loss.clone()
@@ -571,8 +575,8 @@ class PLOT(Policy):
             self._screen.theta.copy_(state["screen_theta"])
         if self._z_diag is not None:
             self._z_diag.copy_(state["z_diag"])
-        if self.exploration_budget is not None:
-            self._exploration_accounts.copy_(state["exploration_accounts"])
+        if self.loss_budget is not None:
+            self._exploration_reward, self._other_reward = state["loss_accounts"].tolist()
         if self.l2_candidates > 1:
             for net, theta in zip(self._candidates, state["l2_thetas"], strict=True):
                 net.theta.copy_(theta)

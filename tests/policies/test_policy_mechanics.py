@@ -378,9 +378,11 @@ def test_l2_candidates_and_their_scores_survive_a_checkpoint():
 
 def test_l2_ladder_down_keeps_every_candidate_regularised():
     """``l2_ladder="down"``: decades below ``weight_decay``, each candidate trained with its own
-    decay under the base model's optimizer (AdamW by default)."""
+    decay under the base model's optimizer (AdamW by default); no top to cap, so seven
+    candidates are allowed where the upward ladder would top at 0.1 x 10^5."""
     policy = PLOT(2, l2_candidates=3, l2_ladder="down")
     assert policy.l2_strengths() == pytest.approx([0.1, 0.01, 0.001])
+    assert PLOT(2, l2_candidates=7, l2_ladder="down").l2_strengths()[-1] == pytest.approx(1e-7)
     assert [t.weight_decay for t in policy._candidate_trainers] == pytest.approx([0.1, 0.01, 0.001])
     assert {t.optimizer for t in policy._candidate_trainers} == {"adamw"}
 
@@ -608,52 +610,61 @@ def _budgeted_plot(**params) -> tuple[PLOT, torch.Tensor]:
     return policy, torch.tensor(batch, dtype=torch.float32)
 
 
-def test_exploration_budget_books_each_outcome_by_the_base_model_that_decided_it():
+def _with_accounts(policy: PLOT, exploration: float, other: float) -> PLOT:
+    """A copy of ``policy`` whose loss accounts read ``E_t = exploration``, ``G_t = other``."""
+    twin = copy.deepcopy(policy)
+    twin._exploration_reward, twin._other_reward = exploration, other
+    return twin
+
+
+def test_loss_budget_books_each_outcome_by_the_base_model_that_decided_it():
     """Rows learnt before any model decided are the other loans'; after a decide, a row the
     base model rejects is the exploration's, any other the other loans', each at +1 repaid and
-    -1 default."""
-    policy, late_X = _budgeted_plot(epsilon=0.0, exploration_budget=0.1)
+    -1 default: booked by the base model, not by the clone that decided the batch."""
+    policy, late_X = _budgeted_plot(epsilon=1.0, loss_budget=0.1)
     history_reward = float((2 * policy._buffer.labelled_y - 1).sum())
-    assert policy._exploration_accounts.tolist() == [0.0, history_reward]
+    assert (policy._exploration_reward, policy._other_reward) == (0.0, history_reward)
     late_y = torch.tensor([1, 0] * 8)
-    policy.decide(late_X)  # fits the base model that decided these rows
+    decisions = policy.decide(late_X)  # fits the base model that decided these rows
+    assert decisions.pseudo_labelled.any()  # the clone decided, and differs from the base
     rejected = policy._model.logits(late_X) < 0
-    assert rejected.any() and not rejected.all()
+    by_clone = policy._optimistic_model.logits(late_X) < 0
+    assert rejected.any() and not rejected.all() and not torch.equal(rejected, by_clone)
     reward = (2 * late_y - 1).double()
-    before = policy._exploration_accounts.clone()
+    before = (policy._exploration_reward, policy._other_reward)
     policy.learn(late_X, late_y)
-    assert policy._exploration_accounts.tolist() == pytest.approx(
-        [float(before[0] + reward[rejected].sum()), float(before[1] + reward[~rejected].sum())]
+    assert (policy._exploration_reward, policy._other_reward) == pytest.approx(
+        (before[0] + float(reward[rejected].sum()), before[1] + float(reward[~rejected].sum()))
     )
 
 
-def test_exploration_budget_empties_the_pseudo_set_once_spent_and_survives_a_checkpoint():
+def test_loss_budget_empties_the_pseudo_set_once_spent_and_survives_a_checkpoint():
     """Past the budget (the exploration lost more than alpha times the other loans' earnings
     plus the allowance) nothing is pseudo-labelled and the base model decides the batch; within
-    it PLOT explores as without a budget. The accounts are in the checkpoint."""
-    within, X = _budgeted_plot(epsilon=1.0, exploration_budget=0.5, exploration_allowance=4)
+    it, at its edge included, PLOT explores as without a budget. The accounts are in the
+    checkpoint."""
+    policy, X = _budgeted_plot(epsilon=1.0, loss_budget=0.5, loss_allowance=4)
     unbounded, _ = _budgeted_plot(epsilon=1.0)
-    spent, losing = copy.deepcopy(within), copy.deepcopy(within)
-    within._exploration_accounts = torch.tensor([-8.0, 9.0], dtype=torch.float64)  # 8 <= 4.5 + 4
-    spent._exploration_accounts = torch.tensor([-8.6, 9.0], dtype=torch.float64)
-    # other loans that lost give no budget beyond the allowance, and take none from it
-    losing._exploration_accounts = torch.tensor([-3.5, -20.0], dtype=torch.float64)
-    free, none, bounded = within.decide(X), spent.decide(X), unbounded.decide(X)
-    assert free.pseudo_labelled.any() and losing.decide(X).pseudo_labelled.any()
-    np.testing.assert_array_equal(free.p_decide, bounded.p_decide)
-    assert not none.pseudo_labelled.any()
-    np.testing.assert_array_equal(none.p_decide, none.p_base)
+    bounded = unbounded.decide(X)
+    assert bounded.pseudo_labelled.any()
+    for exploration, other in [(-8.0, 9.0), (-8.5, 9.0), (-3.5, -20.0)]:  # within, at the edge
+        free = _with_accounts(policy, exploration, other).decide(X)
+        np.testing.assert_array_equal(free.p_decide, bounded.p_decide)
+    # past it; other loans that lost give no budget beyond the allowance
+    for exploration, other in [(-8.6, 9.0), (-5.0, -20.0)]:
+        spent = _with_accounts(policy, exploration, other)
+        none = spent.decide(X)
+        assert not none.pseudo_labelled.any()
+        np.testing.assert_array_equal(none.p_decide, none.p_base)
     state = spent.state_dict()
-    assert state["exploration_accounts"].tolist() == [-8.6, 9.0]
-    restored, _ = _budgeted_plot(epsilon=1.0, exploration_budget=0.5, exploration_allowance=4)
+    assert state["loss_accounts"].tolist() == [-5.0, -20.0]
+    restored, _ = _budgeted_plot(epsilon=1.0, loss_budget=0.5, loss_allowance=4)
     restored.load_state_dict(state)
-    assert restored._exploration_accounts.tolist() == [-8.6, 9.0]
-    assert "exploration_accounts" not in unbounded.state_dict()  # no budget: checkpoints as before
+    assert (restored._exploration_reward, restored._other_reward) == (-5.0, -20.0)
+    assert "loss_accounts" not in unbounded.state_dict()  # no budget: checkpoints as before
 
 
-@pytest.mark.parametrize(
-    "params", [{"exploration_budget": -0.1}, {"exploration_allowance": math.inf}]
-)
-def test_exploration_budget_refuses_what_it_cannot_mean(params):
+@pytest.mark.parametrize("params", [{"loss_budget": -0.1}, {"loss_allowance": math.inf}])
+def test_loss_budget_refuses_what_it_cannot_mean(params):
     with pytest.raises(ValueError):
         PLOT(2, **params)
