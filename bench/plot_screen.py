@@ -97,13 +97,14 @@ def run(job: Job) -> dict[str, Any]:
     )
     trace = {}
     if selected:  # the candidates' L2, the share of batches each decided, the selection's path
-        ladder = policy.l2_strengths()  # type: ignore[attr-defined]
-        counts = np.bincount(selected, minlength=len(ladder))
+        # the key predates the l2_ladder hyper-parameter; it holds the strengths, as before
+        strengths = policy.l2_strengths()  # type: ignore[attr-defined]
+        counts = np.bincount(selected, minlength=len(strengths))
         trace = {
-            "l2_ladder": ladder,
+            "l2_ladder": strengths,
             "l2_share": (counts / len(selected)).round(4).tolist(),
             "l2_path": {
-                t: ladder[selected[t - 1]]
+                t: strengths[selected[t - 1]]
                 for t in (10, 100, 250, 500, 1000, 1500, 2000)
                 if t <= len(selected)
             },

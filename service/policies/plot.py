@@ -455,12 +455,12 @@ class PLOT(Policy):
             self._clone_trainer = self._candidate_trainers[self._selected]
 
     def learn(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
+        features = self._as_features(X)
+        labels = torch.as_tensor(y, dtype=torch.float64).reshape(-1)
         if self.loss_budget is not None:
-            self._book_outcomes(self._as_features(X), torch.as_tensor(y).reshape(-1))
+            self._book_outcomes(features, labels)
         if self.l2_candidates > 1 and self._version > 0:
             # score each candidate on outcomes it has not been trained on (prequential)
-            features = self._as_features(X)
-            labels = torch.as_tensor(y, dtype=torch.float64).reshape(-1)
             for k, net in enumerate(self._candidates):
                 logits = net.logits(features).double()
                 if self.l2_score == "log_loss":
@@ -470,12 +470,12 @@ class PLOT(Policy):
                 else:  # minus the reward of lending iff the candidate's logit is >= 0
                     loss = -((logits >= 0) * (2 * labels - 1)).sum()
                 self._l2_loss[k] += loss
-        super().learn(X, y)
+        super().learn(features, y)
 
     def _book_outcomes(self, X: torch.Tensor, y: torch.Tensor) -> None:
         """Add the outcomes' rewards to ``E_t`` (the base model rejects them) or to ``G_t``
         (``loss_budget``)."""
-        reward = 2 * y.double() - 1
+        reward = 2 * y - 1
         base_rejects = (
             self._model.logits(X) < 0
             if self._version > 0  # else no model decided them: the accept-all start, a history
