@@ -161,6 +161,22 @@ def trap(specs: list[str]) -> str:
     return "\n".join(lines)
 
 
+def scenario(record: dict[str, Any]) -> str:
+    """The run's start, with its delay and order when they are not the default's.
+
+    >>> scenario({"start": "cold", "delay": "fixed:10", "order": "iid"})
+    'cold, delay fixed:10'
+    >>> scenario({})
+    'cold'
+    """
+    label = record.get("start", "cold")
+    if record.get("delay", "0") != "0":
+        label += f", delay {record['delay']}"
+    if record.get("order", "iid") != "iid":
+        label += f", order {record['order']}"
+    return label
+
+
 def table(
     records: list[dict[str, Any]], stall: float | None = None, tail: float | None = None
 ) -> str:
@@ -177,7 +193,7 @@ def table(
     """
     cells: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for record in records:
-        cells[(record["dataset"], record.get("start", "cold"), record["policy"])].append(record)
+        cells[(record["dataset"], scenario(record), record["policy"])].append(record)
     lines = [
         "| data set | start | policy | seeds | reward | accept rate | pseudo-labelled y=1 / y=0 "
         "| P(acc \\| pseudo, y=1) | P(acc \\| pseudo, y=0) | ratio |",
@@ -216,17 +232,16 @@ def table(
 
 
 def paired(records: list[dict[str, Any]], base: str) -> str:
-    """Markdown: each policy's reward minus ``base``'s on the same data set, start and seed,
-    mean over the seeds both ran and its standard error (sample std / sqrt(n)).
+    """Markdown: each policy's reward minus ``base``'s on the same data set, scenario (start,
+    delay, order) and seed, mean over the seeds both ran and its standard error (sample std /
+    sqrt(n)).
 
     >>> runs = [{"dataset": "d", "policy": p, "seed": s, "reward": r}
     ...         for p, s, r in [("b", 0, 10), ("b", 1, 20), ("v", 0, 13), ("v", 1, 21)]]
     >>> paired(runs, "b").splitlines()[-1]
     '| d | cold | v | 2 | 2.0 | 1.0 |'
     """
-    reward = {
-        (r["dataset"], r.get("start", "cold"), r["policy"], r["seed"]): r["reward"] for r in records
-    }
+    reward = {(r["dataset"], scenario(r), r["policy"], r["seed"]): r["reward"] for r in records}
     cells: dict[tuple[str, str, str], list[float]] = defaultdict(list)
     for (dataset, start, policy, seed), value in sorted(reward.items()):
         other = reward.get((dataset, start, base, seed))
@@ -249,7 +264,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--datasets", default="adult,bank,mnist")
     parser.add_argument("--policies", default="greedy,plot")
-    parser.add_argument("--seeds", default="100,101", help="comma-separated seeds")
+    parser.add_argument(
+        "--seeds", help="comma-separated seeds (default 100,101); with --table: only these"
+    )
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--start", default="cold", choices=["cold", "incumbent"])
     parser.add_argument("--label", help="csv books: the label column")
@@ -279,6 +296,9 @@ def main() -> None:
             for line in Path(path).read_text().splitlines()
             if line.strip()
         ]
+        if args.seeds:
+            chosen = {int(seed) for seed in args.seeds.split(",")}
+            records = [record for record in records if record["seed"] in chosen]
         print(table(records, args.stall, args.tail))
         if args.paired:
             print("\n" + paired(records, args.paired))
@@ -287,7 +307,7 @@ def main() -> None:
         (dataset, spec, int(seed), args.steps, args.start, (args.label, args.positive, args.drop))
         for dataset in args.datasets.split(",")
         for spec in args.policies.split(",")
-        for seed in args.seeds.split(",")
+        for seed in (args.seeds or "100,101").split(",")
     ]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
