@@ -26,7 +26,7 @@ from service.policies import POLICIES, Policy, hyper_parameter_names, make_polic
 from service.policies.errors import ParameterError
 from service.policies.neural_linucb import NeuralLinUCB
 from service.policies.neuralucb import NeuralUCB
-from service.policies.plot import L2_LADDERS, PLOT
+from service.policies.plot import COINS, L2_LADDERS, PLOT
 from service.policies.trainer import OPTIMIZERS
 
 PARAMS_LOC: Loc = ("body", "params")
@@ -71,6 +71,9 @@ class Interval:
 # - l2_candidates <= 7: PLOT's ladder tops at weight_decay x 10^(K-2), which must stay <= 10 (the
 #   constructor refuses more: 7 is the most a weight_decay of 1e-4 allows), and each
 #   candidate is another base fit per decide.
+# - bootstrap_members <= 16: each member is another base fit per decide and another network in
+#   the checkpoint; 16 members already give the coin's probability in sixteenths;
+#   bootstrap_prior <= 1000: a scale of float32 logits, as alpha and nu.
 # - loss_budget <= 1e6, loss_allowance <= 1e9: a share of the earnings and a sum of rewards,
 #   kept in float64; a budget that large stops nothing once the other loans have earned, and an
 #   allowance that large stops nothing at all, which null already says.
@@ -100,6 +103,8 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "lam": Interval(1e-6, 1e6),
     "gamma": Interval(0, 1e6, open_low=True),
     "l2_candidates": Interval(1, 7),
+    "bootstrap_members": Interval(1, 16),
+    "bootstrap_prior": Interval(0, 1000),
     "loss_budget": Interval(0, 1e6),
     "loss_allowance": Interval(0, 1e9),
 }
@@ -114,7 +119,7 @@ PARAM_CHOICES: dict[str, tuple[str, ...]] = {
     "decide_with": ("clone", "selected", "band"),
     "weight_schedule": ("constant", "theorem"),
     "schedule": ("linear", "exponential"),
-    "coin": ("constant", "decay", "gap"),
+    "coin": COINS,
     "l2_score": ("log_loss", "reward"),
     "l2_ladder": L2_LADDERS,
     "optimizer": OPTIMIZERS,
@@ -257,8 +262,9 @@ def effective_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
 
 def adam_steps(algorithm: str, params: dict[str, Any]) -> int:
     """Adam steps per decide at most: the base model's (times PLOT's ``l2_candidates``, each
-    candidate a full base fit, plus one more fit for PLOT's screen), plus PLOT's clone's (None:
-    8x steps, as :meth:`PLOT._optimistic_clone` reads it).
+    candidate a full base fit, plus one more fit for PLOT's screen and one per bootstrap member
+    with ``coin="bootstrap"``), plus PLOT's clone's (None: 8x steps, as
+    :meth:`PLOT._optimistic_clone` reads it).
 
     Examples
     --------
@@ -267,6 +273,8 @@ def adam_steps(algorithm: str, params: dict[str, Any]) -> int:
     (200, 400)
     >>> adam_steps("plot", {"screen_weight_decay": 1e-4})  # one more base fit for the screen
     300
+    >>> adam_steps("plot", {"coin": "bootstrap", "bootstrap_members": 4})  # and four members
+    700
     """
     full = effective_params(algorithm, params)
     steps = int(full["steps"])
@@ -274,6 +282,8 @@ def adam_steps(algorithm: str, params: dict[str, Any]) -> int:
         return steps
     clone = full["clone_steps"]
     fits = int(full.get("l2_candidates", 1)) + (full.get("screen_weight_decay") is not None)
+    if full.get("coin") == "bootstrap":
+        fits += int(full["bootstrap_members"])
     base = steps * fits
     return base + (8 * steps if clone is None else int(clone))
 
@@ -296,8 +306,8 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
     """How many numbers a checkpoint of the policy holds: the network's weights, plus
     NeuralUCB's diagonal design (one per weight) or Neural-LinUCB's (hidden + 1)^2 design, or
     for PLOT its band's diagonal design (``nu`` set), its screen's weights
-    (``screen_weight_decay`` set) and, with ``l2_candidates = K > 1``, the K candidates' weights
-    and scores.
+    (``screen_weight_decay`` set), with ``l2_candidates = K > 1`` the K candidates' weights
+    and scores, and with ``coin="bootstrap"`` the members' weights.
 
     Examples
     --------
@@ -310,6 +320,8 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
     807
     >>> checkpoint_numbers("plot", {"hidden": 40, "screen_weight_decay": 1e-4}, 3)  # 2 x 201
     402
+    >>> checkpoint_numbers("plot", {"hidden": 40, "coin": "bootstrap"}, 3)  # and 4 members
+    1206
     """
     full = effective_params(algorithm, params)
     hidden = int(full["hidden"])
@@ -319,7 +331,8 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
         band = theta if full.get("nu") is not None else 0
         screen = theta if full.get("screen_weight_decay") is not None else 0
         k = int(full.get("l2_candidates", 1))
-        return theta + band + screen + (k * (theta + 1) if k > 1 else 0)
+        members = int(full["bootstrap_members"]) if full.get("coin") == "bootstrap" else 0
+        return theta + band + screen + (k * (theta + 1) if k > 1 else 0) + members * theta
     if issubclass(kind, NeuralUCB):
         return 2 * theta
     if issubclass(kind, NeuralLinUCB):
@@ -328,8 +341,15 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
 
 
 # The parameters each estimate grows with: a refusal names them, so a client knows what to lower.
-_WORK_PARAMS = ("steps", "clone_steps", "hidden", "batch_size", "l2_candidates")
-_CHECKPOINT_PARAMS = ("hidden", "l2_candidates")
+_WORK_PARAMS = (
+    "steps",
+    "clone_steps",
+    "hidden",
+    "batch_size",
+    "l2_candidates",
+    "bootstrap_members",
+)
+_CHECKPOINT_PARAMS = ("hidden", "l2_candidates", "bootstrap_members")
 
 
 def _check_cost(

@@ -13,6 +13,7 @@ from service.policies.errors import ParameterError
 from service.policies.network import MLP
 
 L2_LADDERS = ("zero_then_up", "down")  # l2_ladder's choices
+COINS = ("constant", "decay", "gap", "bootstrap")  # coin's choices
 
 
 class PLOT(Policy):
@@ -56,6 +57,33 @@ class PLOT(Policy):
         ``t`` the applicants decided so far (VW's count); ``epsilon`` is then unused. Its gap
         ``|2 p - 1|`` is the expected reward given up by lending instead of rejecting, so rejects
         far from the boundary are almost never tried and exploration fades as ``t`` grows.
+        ``"bootstrap"``: Thompson sampling's probability that lending is right, estimated by
+        ``K = bootstrap_members`` networks each fitted on its own online bootstrap of the
+        labelled rows, with a randomized prior function (Osband et al. 2016 and 2018)::
+
+            epsilon_j = (1 / K) sum_k 1[f_k(x_j) + beta p_k(x_j) >= 0]
+
+        the share of members that would lend to ``x_j``, ``p_k`` a fixed random network of
+        member ``k`` and ``beta = bootstrap_prior``; ``epsilon`` is then unused. Why: the
+        constant coin tries every plausible reject alike, one the labelled data all but rule
+        out as often as one they leave open; a member drawn from the bootstrap lends to a
+        reject about as often as the data allow that it repays, so rejects that many labelled
+        neighbours contradict are rarely tried. The prior is what makes unfamiliar ones tried:
+        where there are no labels the fitted part ``f_k`` of every member extrapolates alike
+        (without it, every member rejects the XOR trap's unseen repayers), and ``p_k`` differs
+        from member to member there, while labelled rows make ``f_k`` cancel it.
+    bootstrap_members
+        ``K`` of ``coin="bootstrap"`` (4). Each member starts from its own initial weights (a
+        generator of its own, so the base model's are the default's), counts each labelled row
+        ``w_ik ~ Poisson(1)`` times (drawn once, in the order the rows were learnt, from a
+        third generator: the same rows give the same copies after a restart), and is fitted
+        every decide as the screen is (Adam with the L2 ``screen_weight_decay``; without a
+        screen, as the base model), ``steps`` steps on minibatches of its copies, ``f_k`` fitted
+        so that ``f_k + beta p_k`` fits the labels. ``K`` more base fits per decide; the
+        members' fitted weights are in the checkpoint (their priors come from the seed).
+    bootstrap_prior
+        ``beta`` of ``coin="bootstrap"`` (1): the scale of the members' prior functions,
+        random networks drawn as the base network is initialised; 0: none.
     gamma
         ``gamma`` of ``coin="gap"`` (10, VW's ``--gamma_scale`` default, as ``vw_squarecb``).
     weight
@@ -279,6 +307,8 @@ class PLOT(Policy):
         tau: float = 0.5,
         delta: float = 0.1,
         coin: str = "constant",
+        bootstrap_members: int = 4,
+        bootstrap_prior: float = 1.0,
         gamma: float = 10.0,
         prior: float = 0.0,
         nu: float | None = None,
@@ -303,8 +333,14 @@ class PLOT(Policy):
             raise ValueError(
                 f"weight_schedule must be 'constant' or 'theorem', got {weight_schedule!r}"
             )
-        if coin not in ("constant", "decay", "gap"):
-            raise ValueError(f"coin must be 'constant', 'decay' or 'gap', got {coin!r}")
+        if coin not in COINS:
+            raise ValueError(f"coin must be one of {COINS}, got {coin!r}")
+        if not (isinstance(bootstrap_members, int) and bootstrap_members >= 1):
+            raise ValueError(
+                f"bootstrap_members must be an integer >= 1, got {bootstrap_members!r}"
+            )
+        if not (0 <= bootstrap_prior < math.inf):
+            raise ValueError(f"bootstrap_prior must be finite and >= 0, got {bootstrap_prior}")
         if not (0 < gamma < math.inf):
             raise ValueError(f"gamma must be a positive finite number, got {gamma}")
         if nu is not None and not (0 < nu < math.inf):
@@ -372,6 +408,8 @@ class PLOT(Policy):
         self.tau = tau
         self.delta = delta
         self.coin = coin
+        self.bootstrap_members = bootstrap_members
+        self.bootstrap_prior = bootstrap_prior
         self.gamma = gamma
         self.prior = prior
         self.nu = nu
@@ -412,6 +450,19 @@ class PLOT(Policy):
             self._candidate_trainers.append(self._trainer_with(l2, prior))
         self._l2_loss = torch.zeros(l2_candidates, dtype=torch.float64)
         self._selected = 0
+        # coin="bootstrap": the members and their fixed priors, from initial weights of their
+        # own, their trainer, and per labelled row and member its Poisson(1) copies and the
+        # prior's logit beta p_k(x) (both computed as rows first reach a fit, in row order)
+        self._members: list[MLP] = []
+        self._member_priors: list[MLP] = []
+        self._member_copies = np.zeros((0, bootstrap_members), dtype=np.int64)
+        self._member_offsets = torch.zeros(bootstrap_members, 0)
+        self._copies_rng = np.random.default_rng([seed, 2])
+        self._member_trainer = self._screen_trainer or self._trainer
+        if coin == "bootstrap":
+            init = np.random.default_rng([seed, 1])
+            self._members = [MLP(n_features, hidden, init) for _ in range(bootstrap_members)]
+            self._member_priors = [MLP(n_features, hidden, init) for _ in self._members]
 
     def l2_strengths(self) -> list[float]:
         """The candidates' L2, by ``l2_ladder``: ``weight_decay``, 0, then
@@ -437,15 +488,51 @@ class PLOT(Policy):
             self._rng.bit_generator.state = start
         if self.l2_candidates == 1:
             super()._fit()
+        else:
+            # every candidate on the same minibatches (the generator rewound before each), so
+            # they differ only in their L2; the stream then moves on as one fit's would
+            start = self._rng.bit_generator.state
+            for net, trainer in zip(self._candidates, self._candidate_trainers, strict=True):
+                self._rng.bit_generator.state = start
+                self._fit_base_like(net, trainer)
+            # the candidate with the lowest out-of-sample loss (the first of equal ones)
+            self._use(int(torch.argmin(self._l2_loss)))
+        self._fit_members()
+
+    def _fit_members(self) -> None:
+        """Fit each bootstrap member (``coin="bootstrap"``) on its resample of the labelled
+        rows, row ``i`` counted ``w_ik`` times, with its prior's logits as offsets."""
+        if not self._members:
             return
-        # every candidate on the same minibatches (the generator rewound before each), so they
-        # differ only in their L2; the stream then moves on as one fit's would
-        start = self._rng.bit_generator.state
-        for net, trainer in zip(self._candidates, self._candidate_trainers, strict=True):
-            self._rng.bit_generator.state = start
-            self._fit_base_like(net, trainer)
-        # the candidate with the lowest out-of-sample loss (the first of equal ones)
-        self._use(int(torch.argmin(self._l2_loss)))
+        n, drawn = self._buffer.n, len(self._member_copies)
+        if drawn < n:  # the rows learnt since the last fit, in row order
+            new = self._copies_rng.poisson(1.0, (n - drawn, self.bootstrap_members))
+            self._member_copies = np.concatenate([self._member_copies, new])
+            new_X = self._buffer.X[drawn:n]
+            priors = torch.stack([self._prior_logits(k, new_X) for k in range(len(self._members))])
+            self._member_offsets = torch.cat([self._member_offsets, priors], dim=1)
+        for k, member in enumerate(self._members):
+            rows = np.repeat(np.arange(n), self._member_copies[:, k])
+            if len(rows):  # all n rows drawn 0 times: nothing to fit yet
+                self._member_trainer.fit(
+                    member,
+                    self._buffer.X,
+                    self._buffer.y,
+                    rows,
+                    self.steps,
+                    self._rng,
+                    offset=self._member_offsets[k],
+                )
+
+    def _prior_logits(self, k: int, X: torch.Tensor) -> torch.Tensor:
+        """``beta p_k(x)``, member ``k``'s fixed prior logits."""
+        return self.bootstrap_prior * self._member_priors[k].logits(X)
+
+    def _members_lend(self, X: torch.Tensor) -> torch.Tensor:
+        """Per member and row, whether ``f_k(x) + beta p_k(x) >= 0``, shape ``(K, n)``."""
+        return torch.stack(
+            [net.logits(X) + self._prior_logits(k, X) >= 0 for k, net in enumerate(self._members)]
+        )
 
     def _use(self, k: int) -> None:
         """Make candidate ``k`` the base model."""
@@ -494,7 +581,7 @@ class PLOT(Policy):
     def _decide(self, X: torch.Tensor) -> Decisions:
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
         base_logits = self._model.logits(X)
-        coin = torch.from_numpy(self._rng.random(len(X)) < self._coin_probability(base_logits))
+        coin = torch.from_numpy(self._rng.random(len(X)) < self._coin_probability(X, base_logits))
         # 2. pseudo set: the coin-selected candidates (base rejects within the margin), while
         # the exploration is within its budget
         screen_logits = base_logits if self._screen is None else self._screen.logits(X)
@@ -560,6 +647,8 @@ class PLOT(Policy):
             state["screen_theta"] = self._screen.theta.clone()
         if self._z_diag is not None:
             state["z_diag"] = self._z_diag.clone()
+        if self._members:
+            state["member_thetas"] = torch.stack([net.theta.clone() for net in self._members])
         if self.loss_budget is not None:
             state["loss_accounts"] = torch.tensor(
                 [self._exploration_reward, self._other_reward], dtype=torch.float64
@@ -575,6 +664,8 @@ class PLOT(Policy):
             self._screen.theta.copy_(state["screen_theta"])
         if self._z_diag is not None:
             self._z_diag.copy_(state["z_diag"])
+        for member, theta in zip(self._members, state.get("member_thetas", []), strict=True):
+            member.theta.copy_(theta)
         if self.loss_budget is not None:
             self._exploration_reward, self._other_reward = state["loss_accounts"].tolist()
         if self.l2_candidates > 1:
@@ -585,12 +676,14 @@ class PLOT(Policy):
             self._use(int(state["l2_selected"]))
             self._optimistic_model = self._model
 
-    def _coin_probability(self, base_logits: torch.Tensor) -> float | np.ndarray:
+    def _coin_probability(self, X: torch.Tensor, base_logits: torch.Tensor) -> float | np.ndarray:
         """``epsilon_j``, the probability of each applicant's coin (see ``coin``)."""
         if self.coin == "constant":
             return self.epsilon
         if self.coin == "decay":
             return self.epsilon / math.sqrt(max(self._n_batches, 1))
+        if self.coin == "bootstrap":  # the share of members that would lend
+            return self._members_lend(X).double().mean(0).numpy()
         gamma_t = self.gamma * math.sqrt(max(self._n_decided, 1))
         gap = (2 * torch.sigmoid(base_logits.double()) - 1).abs().numpy()
         return 1 / (2 + gamma_t * gap)

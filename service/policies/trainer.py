@@ -138,6 +138,7 @@ class Trainer:
         weight: torch.Tensor | None = None,
         anchor: torch.Tensor | None = None,
         anchor_weight: float = 0.0,
+        offset: torch.Tensor | None = None,
     ) -> None:
         """Run ``steps`` Adam steps on minibatches drawn uniformly with replacement.
 
@@ -161,6 +162,11 @@ class Trainer:
             step adds ``mu (theta - theta_0)`` to the gradient before the Adam update, besides
             the L2's ``lambda theta``. None or ``mu = 0``: no such term. ``anchor`` is a flat
             weight vector like ``net.theta`` and is only read.
+        offset
+            Per-row logits added to the network's, shape ``(N,)`` like ``y``, or None: the
+            loss is then that of ``f(x_i) + o_i``, so the network fits what ``o`` leaves
+            unexplained (PLOT's bootstrap members: their fixed random prior functions). Only
+            read.
         """
         if steps <= 0:
             return
@@ -190,7 +196,7 @@ class Trainer:
         exp_avg, exp_avg_sq = torch.zeros_like(theta), torch.zeros_like(theta)
         step_count = torch.zeros(())
         denom = torch.empty_like(theta)
-        xb, yb, wb = torch.empty(m, d), torch.empty(m), torch.empty(m)
+        xb, yb, wb, ob = torch.empty(m, d), torch.empty(m), torch.empty(m), torch.empty(m)
         pre, hidden, delta_hidden, delta = (
             torch.empty(m, h),
             torch.empty(m, h),
@@ -205,7 +211,9 @@ class Trainer:
             torch.addmm(b1, xb, W1, out=pre)
             torch.clamp_min(pre, 0, out=hidden)
             torch.addmv(b2, hidden, w2, out=delta)
-            # delta = w * (sigmoid(f) - y) / m
+            if offset is not None:
+                delta.add_(torch.index_select(offset, 0, idx, out=ob))
+            # delta = w * (sigmoid(f + o) - y) / m
             delta.sigmoid_().sub_(yb).mul_(1 / m)
             if weight is not None:
                 delta.mul_(torch.index_select(weight, 0, idx, out=wb))

@@ -181,6 +181,7 @@ def _extremes(domain: Interval) -> list[float]:
 # Parameters that only act in a mode of the policy: tried in that mode.
 _MODE = {"tau": {"weight_schedule": "theorem"}, "delta": {"weight_schedule": "theorem"}}
 _MODE["gamma"] = {"coin": "gap"}
+_MODE["bootstrap_members"] = _MODE["bootstrap_prior"] = {"coin": "bootstrap"}
 # PLOT's default AdamW refuses lr x (decay + prior) > 1 (its own test above), so the prior's
 # extremes are tried under Adam's L2, which takes them
 _MODE["prior"] = {"optimizer": "adam"}

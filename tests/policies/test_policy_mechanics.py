@@ -249,13 +249,15 @@ def test_gap_coin_tries_every_near_miss_half_the_time_whatever_epsilon():
     policy, _ = _labelled_plot(coin="gap", gamma=10.0)
     logits = torch.tensor([0.0, -1.0, -3.0])
     gap = np.abs(2 / (1 + np.exp(-logits.double().numpy())) - 1)
-    assert np.allclose(policy._coin_probability(logits), 1 / (2 + 10 * np.sqrt(500) * gap))
+    assert np.allclose(
+        policy._coin_probability(torch.zeros(3, 2), logits), 1 / (2 + 10 * np.sqrt(500) * gap)
+    )
 
 
 def test_decay_coin_is_epsilon_over_the_root_of_the_batch_index():
     policy = _rejecting_plot(coin="decay", epsilon=1.0)
     policy._n_batches = 10_000
-    assert policy._coin_probability(torch.zeros(3)) == 0.01
+    assert policy._coin_probability(torch.zeros(3, 2), torch.zeros(3)) == 0.01
     share, rejects = _pseudo_share_of_rejects(policy)
     assert rejects > 50 and share < 0.1  # a constant coin of 1 would pseudo-label them all
 
@@ -666,5 +668,143 @@ def test_loss_budget_empties_the_pseudo_set_once_spent_and_survives_a_checkpoint
 
 @pytest.mark.parametrize("params", [{"loss_budget": -0.1}, {"loss_allowance": math.inf}])
 def test_loss_budget_refuses_what_it_cannot_mean(params):
+    with pytest.raises(ValueError):
+        PLOT(2, **params)
+
+
+# -- round 17: a bootstrapped Thompson coin --------------------------------------------------
+
+
+def test_trainer_offset_is_a_fixed_logit_added_to_the_networks():
+    """``fit(..., offset=o)`` fits ``f + o``: with a constant offset ``c`` (and no decay, which
+    would also pull on the output bias) it takes the very steps of a network whose output bias
+    is ``c`` higher, so the two end ``c`` apart in that bias and equal elsewhere."""
+    rng = np.random.default_rng(1)
+    X = torch.from_numpy(rng.normal(size=(64, 3)).astype(np.float32))
+    y = torch.from_numpy((rng.random(64) < 0.5).astype(np.float32))
+    net = MLP(3, 8, np.random.default_rng(2))
+    shifted = net.clone()
+    shifted.b2.add_(1.5)
+    trainer = Trainer(lr=0.05)
+    trainer.fit(
+        net, X, y, np.arange(64), 30, np.random.default_rng(3), offset=torch.full((64,), 1.5)
+    )
+    trainer.fit(shifted, X, y, np.arange(64), 30, np.random.default_rng(3))
+    assert torch.allclose(net.b2 + 1.5, shifted.b2, atol=1e-6)
+    assert torch.allclose(net.theta[:-1], shifted.theta[:-1], atol=1e-6)
+    assert not torch.allclose(net.b2, shifted.b2, atol=1e-3)
+
+
+def _bootstrap_plot(**params) -> tuple[PLOT, torch.Tensor]:
+    """A PLOT policy with the bootstrap coin, 60 labelled rows learnt in two parts, and a batch."""
+    rng = np.random.default_rng(6)
+    X = rng.normal(0.0, 1.0, (60, 2)).astype(np.float32)
+    y = (rng.random(60) < 0.3).astype(np.int64)
+    policy = PLOT(2, seed=3, **SMALL, clone_steps=5, coin="bootstrap", **params)
+    policy.learn(X[:25], y[:25])
+    policy.learn(X[25:], y[25:])
+    return policy, torch.from_numpy(rng.normal(0.0, 1.0, (200, 2)).astype(np.float32))
+
+
+def test_bootstrap_coin_is_the_share_of_members_that_would_lend():
+    """``epsilon_j`` is the share of members with ``f_k(x_j) + beta p_k(x_j) >= 0``: the prior
+    counts (with the fitted parts at 0 it alone decides), and with one member of four lending to
+    everyone and the rest to no one, a quarter; with all lending, every candidate is
+    pseudo-labelled, with none, no one is and the base model decides."""
+    policy, X = _bootstrap_plot(bootstrap_prior=2.0)
+    policy._fit()  # the screen, the base model and the members
+    base_logits = policy._model.logits(X)
+    assert policy._screen is not None
+    candidates = policy._pseudo_candidates(X, base_logits, policy._screen.logits(X))
+    assert candidates.sum() > 20
+    for member in policy._members:
+        member.theta.zero_()
+    priors = torch.stack([2.0 * prior.logits(X) for prior in policy._member_priors])
+    share = (priors >= 0).double().mean(0).numpy()
+    assert 0 < share.mean() < 1
+    np.testing.assert_array_equal(policy._coin_probability(X, base_logits), share)
+    for k, member in enumerate(policy._members):
+        member.b2.add_(1e4 if k == 0 else -1e4)
+    np.testing.assert_array_equal(policy._coin_probability(X, base_logits), 0.25)
+    for bias, expected in [(1e4, candidates), (-1e4, torch.zeros_like(candidates))]:
+        for member in policy._members:
+            member.b2.fill_(bias)
+        decisions = policy._decide(X)
+        np.testing.assert_array_equal(decisions.pseudo_labelled, expected.numpy())
+    np.testing.assert_array_equal(decisions.p_decide, decisions.p_base)
+
+
+def test_bootstrap_members_fit_their_own_copies_of_the_rows_with_their_priors():
+    """Member ``k`` trains as the screen does, ``steps`` steps on the labelled rows each
+    repeated ``w_ik ~ Poisson(1)`` times, with ``beta p_k(x)`` as offsets; the copies depend on
+    the rows' order only, not on how they were learnt (one part or two)."""
+    policy, _ = _bootstrap_plot(bootstrap_prior=0.5)
+    reference = copy.deepcopy(policy)
+    policy._fit_members()
+    copies = policy._member_copies
+    assert copies.shape == (60, 4) and copies.min() == 0 and 0.6 < copies.mean() < 1.4
+    assert len({tuple(column) for column in copies.T}) == 4  # each member its own resample
+    X, y = reference._buffer.labelled_X, reference._buffer.labelled_y
+    for k, member in enumerate(policy._members):
+        expected = reference._members[k].clone()
+        rows = np.repeat(np.arange(60), copies[:, k])
+        reference._member_trainer.fit(
+            expected,
+            X,
+            y,
+            rows,
+            reference.steps,
+            reference._rng,
+            offset=0.5 * reference._member_priors[k].logits(X),
+        )
+        assert torch.allclose(member.theta, expected.theta, atol=1e-6)
+    assert reference._member_trainer.optimizer == "adam"  # the screen's training
+    at_once, _ = _bootstrap_plot(bootstrap_prior=0.5)
+    at_once._buffer = copy.deepcopy(reference._buffer)
+    at_once._fit_members()
+    np.testing.assert_array_equal(at_once._member_copies, copies)
+
+
+def test_bootstrap_members_survive_a_checkpoint():
+    """A restart from a checkpoint with the buffer put back decides as the policy that never
+    stopped: the members' fitted weights are in it, their priors and copies follow from the
+    seed and the rows."""
+    rng = np.random.default_rng(12)
+    X = rng.normal(0.0, 1.0, (600, 3)).astype(np.float32)
+    y = (X[:, 0] + 0.5 * rng.normal(size=600) > 0).astype(np.int64)
+    params = {**SMALL, "clone_steps": 10, "coin": "bootstrap", "bootstrap_members": 3}
+    original = PLOT(3, seed=9, **params)
+    for _ in range(6):
+        rows = rng.integers(0, 600, 32)
+        decisions = original.decide(X[rows])
+        accepted = rows[decisions.accept]
+        original.learn(X[accepted], y[accepted])
+    blob = io.BytesIO()
+    torch.save(original.state_dict(), blob)
+    state = torch.load(io.BytesIO(blob.getvalue()), weights_only=True)
+    assert state["member_thetas"].shape[0] == 3
+    restored = PLOT(3, seed=9, **params)
+    restored.load_state_dict(state)
+    restored.restore_labelled(original._buffer.labelled_X, original._buffer.labelled_y)
+    for _ in range(3):
+        batch = X[rng.integers(0, 600, 64)]
+        a, b = original.decide(batch), restored.decide(batch)
+        assert a.pseudo_labelled.any()
+        np.testing.assert_array_equal(a.pseudo_labelled, b.pseudo_labelled)
+        np.testing.assert_array_equal(a.p_decide, b.p_decide)
+    assert "member_thetas" not in PLOT(3, **SMALL).state_dict()  # the default: as before
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"coin": "thompson"},
+        {"bootstrap_members": 0},
+        {"bootstrap_members": 2.5},
+        {"bootstrap_prior": -1.0},
+        {"bootstrap_prior": math.inf},
+    ],
+)
+def test_bootstrap_coin_refuses_what_it_cannot_mean(params):
     with pytest.raises(ValueError):
         PLOT(2, **params)
