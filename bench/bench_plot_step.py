@@ -7,7 +7,7 @@ Rows: the project's trainer (hand-written gradients, fused Adam), the same witho
 Adam kernel, and a plain torch loop (nn.Sequential + autograd + torch.optim.Adam), all at the
 authors' budget of 100 base and 800 clone Adam steps of minibatch 32 (``plot_paper``); the
 last rows are PLOT's default (100 clone steps, its screen a second base fit; epsilon = 1 makes
-every batch train a clone) and its round-1 default (no screen).
+every batch train a clone), its round-1 default (no screen) and round 17's bootstrap coin.
 Features are Adult's (d = 108) when PLOT_DATA_DIR holds it, else Gaussian noise of that width.
 """
 
@@ -39,6 +39,8 @@ ROUND_1_PLOT = functools.partial(
     margin=6.0,
     margin_laplace=False,
 )
+# round 17's candidate: the coin from four bootstrap members, four more base fits per decide
+BOOTSTRAP_PLOT = functools.partial(PLOT, coin="bootstrap", bootstrap_prior=3.0)
 
 
 class PlainTorchTrainer:
@@ -139,6 +141,8 @@ def main() -> None:
         ("the project's, PLOT's default (AdamW base, screen, 100 clone steps)", fused, False, PLOT),
         ("the project's, PLOT's round-1 default (no screen, 100 clone steps)", fused, False,
          ROUND_1_PLOT),
+        ("the project's, PLOT with coin=bootstrap (4 members, round 17)", fused, False,
+         BOOTSTRAP_PLOT),
     ]  # fmt: skip
     for name, adam_kernels, plain, policy_class in variants:
         trainer_module._FUSED.update(adam_kernels)

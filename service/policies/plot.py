@@ -59,19 +59,23 @@ class PLOT(Policy):
         far from the boundary are almost never tried and exploration fades as ``t`` grows.
         ``"bootstrap"``: Thompson sampling's probability that lending is right, estimated by
         ``K = bootstrap_members`` networks each fitted on its own online bootstrap of the
-        labelled rows, with a randomized prior function (Osband et al. 2016 and 2018)::
+        labelled rows, with a randomized prior function (Osband et al. 2016 and 2018), and
+        never below the constant coin::
 
-            epsilon_j = (1 / K) sum_k 1[f_k(x_j) + beta p_k(x_j) >= 0]
+            epsilon_j = max(epsilon, (1 / K) sum_k 1[f_k(x_j) + beta p_k(x_j) >= 0])
 
         the share of members that would lend to ``x_j``, ``p_k`` a fixed random network of
-        member ``k`` and ``beta = bootstrap_prior``; ``epsilon`` is then unused. Why: the
-        constant coin tries every plausible reject alike, one the labelled data all but rule
-        out as often as one they leave open; a member drawn from the bootstrap lends to a
-        reject about as often as the data allow that it repays, so rejects that many labelled
-        neighbours contradict are rarely tried. The prior is what makes unfamiliar ones tried:
-        where there are no labels the fitted part ``f_k`` of every member extrapolates alike
-        (without it, every member rejects the XOR trap's unseen repayers), and ``p_k`` differs
-        from member to member there, while labelled rows make ``f_k`` cancel it.
+        member ``k`` and ``beta = bootstrap_prior``. Why: the constant coin tries every
+        plausible reject alike, one the labelled data all but rule out as often as one they
+        leave open; a member drawn from the bootstrap lends to a reject about as often as the
+        data allow that it repays, so the share adds tries where a loan may well be right. The
+        prior is what makes unfamiliar rejects tried at all: where there are no labels the
+        fitted part ``f_k`` of every member extrapolates alike, and ``p_k`` differs from
+        member to member there, while labelled rows make ``f_k`` cancel it. The floor
+        ``epsilon`` is the constant coin's insurance: in the XOR trap every member extrapolates
+        the unseen repayers' cluster as a default (linearly, from the clusters around it), and
+        the share alone (``epsilon = 0``) escaped on 1 to 3 of 5 seeds for ``beta`` in 1-10
+        (docs/results/study/round17.md).
     bootstrap_members
         ``K`` of ``coin="bootstrap"`` (4). Each member starts from its own initial weights (a
         generator of its own, so the base model's are the default's), counts each labelled row
@@ -682,8 +686,8 @@ class PLOT(Policy):
             return self.epsilon
         if self.coin == "decay":
             return self.epsilon / math.sqrt(max(self._n_batches, 1))
-        if self.coin == "bootstrap":  # the share of members that would lend
-            return self._members_lend(X).double().mean(0).numpy()
+        if self.coin == "bootstrap":  # the share of members that would lend, or the floor
+            return self._members_lend(X).double().mean(0).clamp_min(self.epsilon).numpy()
         gamma_t = self.gamma * math.sqrt(max(self._n_decided, 1))
         gap = (2 * torch.sigmoid(base_logits.double()) - 1).abs().numpy()
         return 1 / (2 + gamma_t * gap)

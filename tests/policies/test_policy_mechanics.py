@@ -707,11 +707,12 @@ def _bootstrap_plot(**params) -> tuple[PLOT, torch.Tensor]:
 
 
 def test_bootstrap_coin_is_the_share_of_members_that_would_lend():
-    """``epsilon_j`` is the share of members with ``f_k(x_j) + beta p_k(x_j) >= 0``: the prior
-    counts (with the fitted parts at 0 it alone decides), and with one member of four lending to
-    everyone and the rest to no one, a quarter; with all lending, every candidate is
-    pseudo-labelled, with none, no one is and the base model decides."""
-    policy, X = _bootstrap_plot(bootstrap_prior=2.0)
+    """``epsilon_j`` is the share of members with ``f_k(x_j) + beta p_k(x_j) >= 0``, never
+    below ``epsilon``: the prior counts (with the fitted parts at 0 it alone decides), and with
+    one member of four lending to everyone and the rest to no one, a quarter (or the floor
+    above it); with all lending, every candidate is pseudo-labelled, with none, no one is and
+    the base model decides (at a floor of 0)."""
+    policy, X = _bootstrap_plot(bootstrap_prior=2.0, epsilon=0.0)
     policy._fit()  # the screen, the base model and the members
     base_logits = policy._model.logits(X)
     assert policy._screen is not None
@@ -726,6 +727,9 @@ def test_bootstrap_coin_is_the_share_of_members_that_would_lend():
     for k, member in enumerate(policy._members):
         member.b2.add_(1e4 if k == 0 else -1e4)
     np.testing.assert_array_equal(policy._coin_probability(X, base_logits), 0.25)
+    policy.epsilon = 0.4
+    np.testing.assert_array_equal(policy._coin_probability(X, base_logits), 0.4)
+    policy.epsilon = 0.0
     for bias, expected in [(1e4, candidates), (-1e4, torch.zeros_like(candidates))]:
         for member in policy._members:
             member.b2.fill_(bias)
