@@ -26,7 +26,7 @@ from service.policies import POLICIES, Policy, hyper_parameter_names, make_polic
 from service.policies.errors import ParameterError
 from service.policies.neural_linucb import NeuralLinUCB
 from service.policies.neuralucb import NeuralUCB
-from service.policies.plot import COINS, L2_LADDERS, PLOT
+from service.policies.plot import BOOTSTRAP_TRAININGS, COINS, L2_LADDERS, PLOT
 from service.policies.trainer import OPTIMIZERS
 
 PARAMS_LOC: Loc = ("body", "params")
@@ -120,6 +120,7 @@ PARAM_CHOICES: dict[str, tuple[str, ...]] = {
     "weight_schedule": ("constant", "theorem"),
     "schedule": ("linear", "exponential"),
     "coin": COINS,
+    "bootstrap_training": BOOTSTRAP_TRAININGS,
     "l2_score": ("log_loss", "reward"),
     "l2_ladder": L2_LADDERS,
     "optimizer": OPTIMIZERS,

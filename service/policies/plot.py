@@ -14,6 +14,7 @@ from service.policies.network import MLP
 
 L2_LADDERS = ("zero_then_up", "down")  # l2_ladder's choices
 COINS = ("constant", "decay", "gap", "bootstrap")  # coin's choices
+BOOTSTRAP_TRAININGS = ("screen", "base")  # bootstrap_training's choices
 
 
 class PLOT(Policy):
@@ -81,10 +82,15 @@ class PLOT(Policy):
         generator of its own, so the base model's are the default's), counts each labelled row
         ``w_ik ~ Poisson(1)`` times (drawn once, in the order the rows were learnt, from a
         third generator: the same rows give the same copies after a restart), and is fitted
-        every decide as the screen is (Adam with the L2 ``screen_weight_decay``; without a
-        screen, as the base model), ``steps`` steps on minibatches of its copies, ``f_k`` fitted
-        so that ``f_k + beta p_k`` fits the labels. ``K`` more base fits per decide; the
-        members' fitted weights are in the checkpoint (their priors come from the seed).
+        every decide (see ``bootstrap_training``), ``steps`` steps on minibatches of its
+        copies, ``f_k`` fitted so that ``f_k + beta p_k`` fits the labels. ``K`` more base
+        fits per decide; the members' fitted weights are in the checkpoint (their priors come
+        from the seed).
+    bootstrap_training
+        How the members are fitted with ``coin="bootstrap"``: ``"screen"`` (the default), as
+        the screen is (Adam with the L2 ``screen_weight_decay``; without a screen, as the base
+        model); ``"base"``, as the base model is (its ``optimizer`` and ``weight_decay``), so
+        that the share is a posterior of the model that decides.
     bootstrap_prior
         ``beta`` of ``coin="bootstrap"`` (1): the scale of the members' prior functions,
         random networks drawn as the base network is initialised; 0: none.
@@ -312,6 +318,7 @@ class PLOT(Policy):
         delta: float = 0.1,
         coin: str = "constant",
         bootstrap_members: int = 4,
+        bootstrap_training: str = "screen",
         bootstrap_prior: float = 1.0,
         gamma: float = 10.0,
         prior: float = 0.0,
@@ -342,6 +349,11 @@ class PLOT(Policy):
         if not (isinstance(bootstrap_members, int) and bootstrap_members >= 1):
             raise ValueError(
                 f"bootstrap_members must be an integer >= 1, got {bootstrap_members!r}"
+            )
+        if bootstrap_training not in BOOTSTRAP_TRAININGS:
+            raise ValueError(
+                f"bootstrap_training must be one of {BOOTSTRAP_TRAININGS}, "
+                f"got {bootstrap_training!r}"
             )
         if not (0 <= bootstrap_prior < math.inf):
             raise ValueError(f"bootstrap_prior must be finite and >= 0, got {bootstrap_prior}")
@@ -413,6 +425,7 @@ class PLOT(Policy):
         self.delta = delta
         self.coin = coin
         self.bootstrap_members = bootstrap_members
+        self.bootstrap_training = bootstrap_training
         self.bootstrap_prior = bootstrap_prior
         self.gamma = gamma
         self.prior = prior
@@ -462,7 +475,11 @@ class PLOT(Policy):
         self._member_copies = np.zeros((0, bootstrap_members), dtype=np.int64)
         self._member_offsets = torch.zeros(bootstrap_members, 0)
         self._copies_rng = np.random.default_rng([seed, 2])
-        self._member_trainer = self._screen_trainer or self._trainer
+        self._member_trainer = (
+            self._screen_trainer or self._trainer
+            if bootstrap_training == "screen"
+            else self._trainer
+        )
         if coin == "bootstrap":
             init = np.random.default_rng([seed, 1])
             self._members = [MLP(n_features, hidden, init) for _ in range(bootstrap_members)]

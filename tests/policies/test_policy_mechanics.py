@@ -763,6 +763,9 @@ def test_bootstrap_members_fit_their_own_copies_of_the_rows_with_their_priors():
         )
         assert torch.allclose(member.theta, expected.theta, atol=1e-6)
     assert reference._member_trainer.optimizer == "adam"  # the screen's training
+    assert reference._member_trainer.weight_decay == reference.screen_weight_decay
+    as_base, _ = _bootstrap_plot(bootstrap_training="base")
+    assert as_base._member_trainer is as_base._trainer  # AdamW, the base model's decay
     at_once, _ = _bootstrap_plot(bootstrap_prior=0.5)
     at_once._buffer = copy.deepcopy(reference._buffer)
     at_once._fit_members()
@@ -807,6 +810,7 @@ def test_bootstrap_members_survive_a_checkpoint():
         {"bootstrap_members": 2.5},
         {"bootstrap_prior": -1.0},
         {"bootstrap_prior": math.inf},
+        {"bootstrap_training": "clone"},
     ],
 )
 def test_bootstrap_coin_refuses_what_it_cannot_mean(params):
