@@ -2,6 +2,7 @@
 
     python bench/bench_plot_step.py            # the table
     python bench/bench_plot_step.py --regret   # also: regret with the fast vs a plain trainer
+    python bench/bench_plot_step.py --only "the project's, PLOT"   # PLOT's rows, not plot_paper's
 
 Rows: the project's trainer (hand-written gradients, fused Adam), the same without the fused
 Adam kernel, and a plain torch loop (nn.Sequential + autograd + torch.optim.Adam), all at the
@@ -122,6 +123,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--regret", action="store_true", help="also compare regret of trainers")
+    parser.add_argument("--only", help="time only the rows whose trainer name contains this")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     X, y, source = features()
@@ -145,6 +147,8 @@ def main() -> None:
          BOOTSTRAP_PLOT),
     ]  # fmt: skip
     for name, adam_kernels, plain, policy_class in variants:
+        if args.only and args.only not in name:
+            continue
         trainer_module._FUSED.update(adam_kernels)
         for n_labelled in (1_000, 10_000, 60_000):
             # epsilon = 1: the clone is trained every batch (the worst case, and the timed one)
