@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -11,6 +12,7 @@ import torch
 from service.policies.base import Decisions, Policy
 from service.policies.errors import ParameterError
 from service.policies.network import MLP
+from service.policies.trainer import Trainer
 
 L2_LADDERS = ("zero_then_up", "down")  # l2_ladder's choices
 COINS = ("constant", "decay", "gap", "bootstrap")  # coin's choices
@@ -75,8 +77,8 @@ class PLOT(Policy):
         member to member there, while labelled rows make ``f_k`` cancel it. The floor
         ``epsilon`` is the constant coin's insurance: in the XOR trap every member extrapolates
         the unseen repayers' cluster as a default (linearly, from the clusters around it), and
-        the share alone (``epsilon = 0``) escaped on 1 to 3 of 5 seeds for ``beta`` in 1-10
-        (docs/results/study/round17.md).
+        the share alone (``epsilon = 0``) escaped on none of 5 seeds without a prior and on 2
+        to 4 with ``beta`` in 1-10 (docs/results/study/round17.md).
     bootstrap_members
         ``K`` of ``coin="bootstrap"`` (4). Each member starts from its own initial weights (a
         generator of its own, so the base model's are the default's), counts each labelled row
@@ -89,11 +91,13 @@ class PLOT(Policy):
     bootstrap_training
         How the members are fitted with ``coin="bootstrap"``: ``"screen"`` (the default), as
         the screen is (Adam with the L2 ``screen_weight_decay``; without a screen, as the base
-        model); ``"base"``, as the base model is (its ``optimizer`` and ``weight_decay``), so
-        that the share is a posterior of the model that decides.
+        model); ``"base"``, as the base model that decides is (its ``optimizer`` and L2: with
+        ``l2_candidates > 1`` the selected candidate's), so that the share is a posterior of
+        that model.
     bootstrap_prior
         ``beta`` of ``coin="bootstrap"`` (1): the scale of the members' prior functions,
-        random networks drawn as the base network is initialised; 0: none.
+        random networks drawn as the base network is initialised; 0: none. (Not ``prior``,
+        which is a Gaussian prior on the weights of every fit.)
     gamma
         ``gamma`` of ``coin="gap"`` (10, VW's ``--gamma_scale`` default, as ``vw_squarecb``).
     weight
@@ -468,18 +472,12 @@ class PLOT(Policy):
         self._l2_loss = torch.zeros(l2_candidates, dtype=torch.float64)
         self._selected = 0
         # coin="bootstrap": the members and their fixed priors, from initial weights of their
-        # own, their trainer, and per labelled row and member its Poisson(1) copies and the
-        # prior's logit beta p_k(x) (both computed as rows first reach a fit, in row order)
+        # own, and per member and labelled row its Poisson(1) copies (drawn as rows first
+        # reach a fit, in row order)
         self._members: list[MLP] = []
         self._member_priors: list[MLP] = []
-        self._member_copies = np.zeros((0, bootstrap_members), dtype=np.int64)
-        self._member_offsets = torch.zeros(bootstrap_members, 0)
+        self._member_copies = np.zeros((bootstrap_members, 0), dtype=np.int32)
         self._copies_rng = np.random.default_rng([seed, 2])
-        self._member_trainer = (
-            self._screen_trainer or self._trainer
-            if bootstrap_training == "screen"
-            else self._trainer
-        )
         if coin == "bootstrap":
             init = np.random.default_rng([seed, 1])
             self._members = [MLP(n_features, hidden, init) for _ in range(bootstrap_members)]
@@ -525,25 +523,30 @@ class PLOT(Policy):
         rows, row ``i`` counted ``w_ik`` times, with its prior's logits as offsets."""
         if not self._members:
             return
-        n, drawn = self._buffer.n, len(self._member_copies)
+        n, drawn = self._buffer.n, self._member_copies.shape[1]
         if drawn < n:  # the rows learnt since the last fit, in row order
             new = self._copies_rng.poisson(1.0, (n - drawn, self.bootstrap_members))
-            self._member_copies = np.concatenate([self._member_copies, new])
-            new_X = self._buffer.X[drawn:n]
-            priors = torch.stack([self._prior_logits(k, new_X) for k in range(len(self._members))])
-            self._member_offsets = torch.cat([self._member_offsets, priors], dim=1)
+            self._member_copies = np.concatenate([self._member_copies, new.T.astype(np.int32)], 1)
+        trainer = self._member_trainer()
         for k, member in enumerate(self._members):
-            rows = np.repeat(np.arange(n), self._member_copies[:, k])
+            rows = np.repeat(np.arange(n), self._member_copies[k])
             if len(rows):  # all n rows drawn 0 times: nothing to fit yet
-                self._member_trainer.fit(
+                trainer.fit(
                     member,
                     self._buffer.X,
                     self._buffer.y,
                     rows,
                     self.steps,
                     self._rng,
-                    offset=self._member_offsets[k],
+                    offset=functools.partial(self._prior_logits, k),
                 )
+
+    def _member_trainer(self) -> Trainer:
+        """How the members are fitted: as the screen, or as the base model that decides
+        (``bootstrap_training``; the selected candidate's with ``l2_candidates > 1``)."""
+        if self.bootstrap_training == "screen" and self._screen_trainer is not None:
+            return self._screen_trainer
+        return self._candidate_trainers[self._selected]
 
     def _prior_logits(self, k: int, X: torch.Tensor) -> torch.Tensor:
         """``beta p_k(x)``, member ``k``'s fixed prior logits."""

@@ -11,14 +11,14 @@ and the update against ``torch.optim.Adam``.
 For a minibatch ``(x_i, y_i, w_i)``, ``i = 1..m``, the loss and its gradients are
 
     L = (1/m) sum_i w_i * BCE(f(x_i), y_i)
-    dL/df_i = w_i (sigmoid(f_i) - y_i) / m =: delta_i
+    dL/df_i = w_i (sigmoid(f_i) - y_i) / m =: delta_i    (f_i + o_i with an offset o)
     dL/dw2 = H^T delta,    dL/db2 = sum_i delta_i,          H = relu(X W1 + b1)
     dL/dW1 = X^T D,        dL/db1 = sum_i D_i,              D = (delta w2^T) * 1[X W1 + b1 > 0]
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import torch
@@ -138,7 +138,7 @@ class Trainer:
         weight: torch.Tensor | None = None,
         anchor: torch.Tensor | None = None,
         anchor_weight: float = 0.0,
-        offset: torch.Tensor | None = None,
+        offset: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
         """Run ``steps`` Adam steps on minibatches drawn uniformly with replacement.
 
@@ -163,10 +163,13 @@ class Trainer:
             the L2's ``lambda theta``. None or ``mu = 0``: no such term. ``anchor`` is a flat
             weight vector like ``net.theta`` and is only read.
         offset
-            Per-row logits added to the network's, shape ``(N,)`` like ``y``, or None: the
-            loss is then that of ``f(x_i) + o_i``, so the network fits what ``o`` leaves
-            unexplained (PLOT's bootstrap members: their fixed random prior functions). Only
-            read.
+            A function of a minibatch's rows ``(m, d)`` giving logits ``o(x)`` of shape
+            ``(m,)`` to add to the network's, or None: the loss is then that of
+            ``f(x_i) + o(x_i)``, so the network fits what ``o`` leaves unexplained (PLOT's
+            bootstrap members: their fixed random prior functions). Computed on each minibatch,
+            always of ``batch_size`` rows, so a row's offset does not depend on which rows
+            were learnt with it (a cache filled as rows arrive would round differently after a
+            restart that puts them back at once).
         """
         if steps <= 0:
             return
@@ -196,7 +199,7 @@ class Trainer:
         exp_avg, exp_avg_sq = torch.zeros_like(theta), torch.zeros_like(theta)
         step_count = torch.zeros(())
         denom = torch.empty_like(theta)
-        xb, yb, wb, ob = torch.empty(m, d), torch.empty(m), torch.empty(m), torch.empty(m)
+        xb, yb, wb = torch.empty(m, d), torch.empty(m), torch.empty(m)
         pre, hidden, delta_hidden, delta = (
             torch.empty(m, h),
             torch.empty(m, h),
@@ -212,7 +215,7 @@ class Trainer:
             torch.clamp_min(pre, 0, out=hidden)
             torch.addmv(b2, hidden, w2, out=delta)
             if offset is not None:
-                delta.add_(torch.index_select(offset, 0, idx, out=ob))
+                delta.add_(offset(xb))
             # delta = w * (sigmoid(f + o) - y) / m
             delta.sigmoid_().sub_(yb).mul_(1 / m)
             if weight is not None:

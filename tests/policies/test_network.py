@@ -29,13 +29,18 @@ def flat(twin: torch.nn.Sequential) -> torch.Tensor:
 TORCH_OPTIMIZERS = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW}
 
 
+def _offset(xb: torch.Tensor) -> torch.Tensor:
+    """A per-row logit offset that depends on the row (as a bootstrap member's prior does)."""
+    return 2 * xb[:, 0] - xb[:, 1]
+
+
 @pytest.mark.parametrize("fused", [True, False])
-@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize(("weighted", "offset"), [(False, None), (True, None), (False, _offset)])
 @pytest.mark.parametrize(
     ("optimizer", "weight_decay"), [("adam", 0.0), ("adam", 0.3), ("adamw", 3.0)]
 )
 def test_training_matches_autograd_and_torch_adam(
-    weighted: bool, fused: bool, optimizer: str, weight_decay: float, monkeypatch
+    weighted: bool, offset, fused: bool, optimizer: str, weight_decay: float, monkeypatch
 ) -> None:
     if not fused:  # the plain in-place Adam, used where torch lacks the fused kernel
         monkeypatch.setitem(trainer._FUSED, optimizer, None)
@@ -51,7 +56,7 @@ def test_training_matches_autograd_and_torch_adam(
     # the same minibatches for both: replay the trainer's draws from a copy of its generator
     draws = np.random.default_rng(1).integers(0, n, size=(steps, 32))
     Trainer(lr=0.01, weight_decay=weight_decay, optimizer=optimizer).fit(
-        net, X, y, np.arange(n), steps, np.random.default_rng(1), weight=weight
+        net, X, y, np.arange(n), steps, np.random.default_rng(1), weight=weight, offset=offset
     )
 
     torch_optimizer = TORCH_OPTIMIZERS[optimizer](
@@ -59,8 +64,9 @@ def test_training_matches_autograd_and_torch_adam(
     )
     for idx in draws:
         idx = torch.from_numpy(idx)
+        logits = twin(X[idx]).squeeze(1) + (offset(X[idx]) if offset else 0)
         losses = torch.nn.functional.binary_cross_entropy_with_logits(
-            twin(X[idx]).squeeze(1), y[idx], reduction="none"
+            logits, y[idx], reduction="none"
         )
         loss = (losses * (weight[idx] if weighted else 1)).mean()
         torch_optimizer.zero_grad()

@@ -687,7 +687,13 @@ def test_trainer_offset_is_a_fixed_logit_added_to_the_networks():
     shifted.b2.add_(1.5)
     trainer = Trainer(lr=0.05)
     trainer.fit(
-        net, X, y, np.arange(64), 30, np.random.default_rng(3), offset=torch.full((64,), 1.5)
+        net,
+        X,
+        y,
+        np.arange(64),
+        30,
+        np.random.default_rng(3),
+        offset=lambda xb: torch.full((len(xb),), 1.5),
     )
     trainer.fit(shifted, X, y, np.arange(64), 30, np.random.default_rng(3))
     assert torch.allclose(net.b2 + 1.5, shifted.b2, atol=1e-6)
@@ -739,50 +745,74 @@ def test_bootstrap_coin_is_the_share_of_members_that_would_lend():
 
 
 def test_bootstrap_members_fit_their_own_copies_of_the_rows_with_their_priors():
-    """Member ``k`` trains as the screen does, ``steps`` steps on the labelled rows each
-    repeated ``w_ik ~ Poisson(1)`` times, with ``beta p_k(x)`` as offsets; the copies depend on
-    the rows' order only, not on how they were learnt (one part or two)."""
+    """Member ``k`` trains as the screen does (or as the base model: ``bootstrap_training``),
+    ``steps`` steps on the labelled rows each repeated ``w_ik ~ Poisson(1)`` times, with
+    ``beta p_k(x)`` as offsets; the copies depend on the rows' order only, not on the fits
+    between their arrivals."""
     policy, _ = _bootstrap_plot(bootstrap_prior=0.5)
     reference = copy.deepcopy(policy)
     policy._fit_members()
     copies = policy._member_copies
-    assert copies.shape == (60, 4) and copies.min() == 0 and 0.6 < copies.mean() < 1.4
-    assert len({tuple(column) for column in copies.T}) == 4  # each member its own resample
+    assert copies.shape == (4, 60) and copies.min() == 0 and 0.6 < copies.mean() < 1.4
+    assert len({tuple(member) for member in copies}) == 4  # each member its own resample
     X, y = reference._buffer.labelled_X, reference._buffer.labelled_y
     for k, member in enumerate(policy._members):
         expected = reference._members[k].clone()
-        rows = np.repeat(np.arange(60), copies[:, k])
-        reference._member_trainer.fit(
+        prior = reference._member_priors[k]
+        reference._member_trainer().fit(
             expected,
             X,
             y,
-            rows,
+            np.repeat(np.arange(60), copies[k]),
             reference.steps,
             reference._rng,
-            offset=0.5 * reference._member_priors[k].logits(X),
+            offset=lambda xb, prior=prior: 0.5 * prior.logits(xb),
         )
-        assert torch.allclose(member.theta, expected.theta, atol=1e-6)
-    assert reference._member_trainer.optimizer == "adam"  # the screen's training
-    assert reference._member_trainer.weight_decay == reference.screen_weight_decay
+        assert torch.equal(member.theta, expected.theta)
+    trainer = reference._member_trainer()
+    assert (trainer.optimizer, trainer.weight_decay) == ("adam", reference.screen_weight_decay)
     as_base, _ = _bootstrap_plot(bootstrap_training="base")
-    assert as_base._member_trainer is as_base._trainer  # AdamW, the base model's decay
-    at_once, _ = _bootstrap_plot(bootstrap_prior=0.5)
-    at_once._buffer = copy.deepcopy(reference._buffer)
-    at_once._fit_members()
-    np.testing.assert_array_equal(at_once._member_copies, copies)
+    assert as_base._member_trainer() is as_base._trainer  # AdamW, the base model's decay
+    selecting, _ = _bootstrap_plot(bootstrap_training="base", l2_candidates=2)
+    selecting._use(1)  # the candidate that decides now
+    assert selecting._member_trainer() is selecting._candidate_trainers[1]
+    # the copies drawn at a fit after 25 rows and another after 60 are those of one fit
+    rng = np.random.default_rng(6)
+    rows, labels = rng.normal(0.0, 1.0, (60, 2)).astype(np.float32), rng.random(60) < 0.3
+    twice = PLOT(2, seed=3, **SMALL, coin="bootstrap", bootstrap_prior=0.5)
+    twice.learn(rows[:25], labels[:25])
+    twice._fit_members()
+    twice.learn(rows[25:], labels[25:])
+    twice._fit_members()
+    np.testing.assert_array_equal(twice._member_copies, copies)
+
+
+def test_a_member_whose_resample_is_empty_waits_for_rows():
+    """With one labelled row a member may draw it 0 times: it is not fitted (a fit of no rows
+    would fail), and the others are."""
+    policy = PLOT(2, seed=0, **SMALL, coin="bootstrap")
+    policy.learn(np.zeros((1, 2), dtype=np.float32), np.ones(1))
+    before = [member.theta.clone() for member in policy._members]
+    policy._fit_members()
+    empty = policy._member_copies[:, 0] == 0
+    assert empty.any() and not empty.all()
+    for member, theta, unfitted in zip(policy._members, before, empty, strict=True):
+        assert torch.equal(member.theta, theta) == unfitted
 
 
 def test_bootstrap_members_survive_a_checkpoint():
     """A restart from a checkpoint with the buffer put back decides as the policy that never
-    stopped: the members' fitted weights are in it, their priors and copies follow from the
-    seed and the rows."""
+    stopped, and its members stay bit for bit the same through later decides: their fitted
+    weights are in the checkpoint, their priors and copies follow from the seed and the rows
+    (at Adult's width, where a prior's logits cached as rows arrive would round differently
+    from the same rows put back at once)."""
     rng = np.random.default_rng(12)
-    X = rng.normal(0.0, 1.0, (600, 3)).astype(np.float32)
+    X = rng.normal(0.0, 1.0, (600, 108)).astype(np.float32)
     y = (X[:, 0] + 0.5 * rng.normal(size=600) > 0).astype(np.int64)
-    params = {**SMALL, "clone_steps": 10, "coin": "bootstrap", "bootstrap_members": 3}
-    original = PLOT(3, seed=9, **params)
-    for _ in range(6):
-        rows = rng.integers(0, 600, 32)
+    params = {"steps": 10, "clone_steps": 10, "coin": "bootstrap", "bootstrap_members": 3}
+    original = PLOT(108, seed=9, **params)
+    for size in (32, 7, 19, 32, 3, 25):  # uneven arrivals
+        rows = rng.integers(0, 600, size)
         decisions = original.decide(X[rows])
         accepted = rows[decisions.accept]
         original.learn(X[accepted], y[accepted])
@@ -790,15 +820,20 @@ def test_bootstrap_members_survive_a_checkpoint():
     torch.save(original.state_dict(), blob)
     state = torch.load(io.BytesIO(blob.getvalue()), weights_only=True)
     assert state["member_thetas"].shape[0] == 3
-    restored = PLOT(3, seed=9, **params)
+    restored = PLOT(108, seed=9, **params)
     restored.load_state_dict(state)
     restored.restore_labelled(original._buffer.labelled_X, original._buffer.labelled_y)
-    for _ in range(3):
-        batch = X[rng.integers(0, 600, 64)]
-        a, b = original.decide(batch), restored.decide(batch)
+    for _ in range(4):
+        rows = rng.integers(0, 600, 32)
+        a, b = original.decide(X[rows]), restored.decide(X[rows])
         assert a.pseudo_labelled.any()
         np.testing.assert_array_equal(a.pseudo_labelled, b.pseudo_labelled)
         np.testing.assert_array_equal(a.p_decide, b.p_decide)
+        for mine, theirs in zip(original._members, restored._members, strict=True):
+            assert torch.equal(mine.theta, theirs.theta)
+        accepted = rows[a.accept]
+        original.learn(X[accepted], y[accepted])
+        restored.learn(X[accepted], y[accepted])
     assert "member_thetas" not in PLOT(3, **SMALL).state_dict()  # the default: as before
 
 
