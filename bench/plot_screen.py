@@ -37,6 +37,7 @@ import torch
 from tqdm import tqdm
 
 from simulator.datasets import Dataset
+from simulator.report import scenario as report_scenario
 
 # data set, policy spec, seed, T, start, and a csv book's (label, positive, drop)
 Job = tuple[str, str, int, int, str, tuple[str | None, str | None, str]]
@@ -137,8 +138,8 @@ def small_book(dataset: Dataset, rows: int) -> Dataset:
     )
 
 
-def trap(specs: list[str]) -> str:
-    """The XOR trap of ``tests/simulator/test_protocol.py`` for each spec, seeds 0-4: per seed the
+def trap(specs: list[str], seeds: list[int]) -> str:
+    """The XOR trap of ``tests/simulator/test_protocol.py`` for each spec and seed: per seed the
     share of late-cluster repayers lent to over the last third and the pseudo-labelled repayers;
     it escapes if every seed has a share above 0.8 and at least one pseudo-labelled repayer."""
     from simulator.specs import parse_policy
@@ -146,13 +147,13 @@ def trap(specs: list[str]) -> str:
 
     torch.set_num_threads(1)
     lines = [
-        "| policy | seed 0 | seed 1 | seed 2 | seed 3 | seed 4 | escapes on all |",
-        "|---" * 7 + "|",
+        "| policy | " + " | ".join(f"seed {seed}" for seed in seeds) + " | escapes on all |",
+        "|---" * (len(seeds) + 2) + "|",
     ]
     for spec in specs:
         algorithm, params = parse_policy(spec, {})
         cells, escapes = [], True
-        for seed in range(5):
+        for seed in seeds:
             record, _, _, rate = run_trap(algorithm, seed, batches=45, steps=50, **params)
             positives = record["pseudo_labelled_pos"] or 0
             escapes &= rate > 0.8 and positives > 0
@@ -162,19 +163,15 @@ def trap(specs: list[str]) -> str:
 
 
 def scenario(record: dict[str, Any]) -> str:
-    """The run's start, with its delay and order when they are not the default's.
+    """The run's start, delay and order as the experiment's report labels them; "cold" when
+    they are the paper's.
 
     >>> scenario({"start": "cold", "delay": "fixed:10", "order": "iid"})
-    'cold, delay fixed:10'
+    'delay fixed:10'
     >>> scenario({})
     'cold'
     """
-    label = record.get("start", "cold")
-    if record.get("delay", "0") != "0":
-        label += f", delay {record['delay']}"
-    if record.get("order", "iid") != "iid":
-        label += f", order {record['order']}"
-    return label
+    return report_scenario(record).removeprefix(" @ ").replace(" @ ", ", ") or "cold"
 
 
 def table(
@@ -265,7 +262,8 @@ def main() -> None:
     parser.add_argument("--datasets", default="adult,bank,mnist")
     parser.add_argument("--policies", default="greedy,plot")
     parser.add_argument(
-        "--seeds", help="comma-separated seeds (default 100,101); with --table: only these"
+        "--seeds",
+        help="comma-separated seeds (default 100,101; with --trap 0-4); with --table: only these",
     )
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--start", default="cold", choices=["cold", "incumbent"])
@@ -275,7 +273,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="runs/screen.jsonl")
     parser.add_argument("--table", help="only print the table of these comma-separated JSONL")
-    parser.add_argument("--trap", action="store_true", help="only run the XOR trap (seeds 0-4)")
+    parser.add_argument(
+        "--trap", action="store_true", help="only run the XOR trap (--seeds, default 0-4)"
+    )
     parser.add_argument(
         "--stall", type=float, help="also count the seeds whose reward ended below this"
     )
@@ -287,7 +287,9 @@ def main() -> None:
     )
     args = parser.parse_args()
     if args.trap:
-        print(trap(args.policies.split(",")))
+        print(
+            trap(args.policies.split(","), [int(s) for s in (args.seeds or "0,1,2,3,4").split(",")])
+        )
         return
     if args.table:
         records = [

@@ -53,7 +53,7 @@ def run_label(record: dict[str, Any]) -> str:
     return label
 
 
-def _scenario(record: dict[str, Any]) -> str:
+def scenario(record: dict[str, Any]) -> str:
     """The start, delay and order of a run: its label less the policy's name ("" if cold)."""
     return run_label({**record, "policy": ""})
 
@@ -136,7 +136,7 @@ def best_of_grid(records: list[dict[str, Any]]) -> str:
     best: dict[tuple[str, ...], tuple[float, str]] = {}
     for (dataset, label), runs in group_runs(records).items():
         first = runs[0]
-        key = (dataset, first["algorithm"], _scenario(first))
+        key = (dataset, first["algorithm"], scenario(first))
         mean = float(np.mean([r["regret"] for r in runs]))
         if key not in best or mean < best[key][0]:
             best[key] = (mean, label)
@@ -168,7 +168,7 @@ def rank_table(records: list[dict[str, Any]]) -> str:
     for (dataset, _), runs in group_runs(records).items():
         first = runs[0]
         book = Path(dataset[len(CSV_PREFIX) :]).stem if dataset.startswith(CSV_PREFIX) else dataset
-        column = book + _scenario(first)
+        column = book + scenario(first)
         means[column][first["policy"]] = float(np.mean([r["reward"] for r in runs]))
     if len(means) < 2:
         return ""
