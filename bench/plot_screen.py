@@ -192,7 +192,7 @@ def table(
     for record in records:
         cells[(record["dataset"], scenario(record), record["policy"])].append(record)
     lines = [
-        "| data set | start | policy | seeds | reward | accept rate | pseudo-labelled y=1 / y=0 "
+        "| data set | scenario | policy | seeds | reward | accept rate | pseudo-labelled y=1 / y=0 "
         "| P(acc \\| pseudo, y=1) | P(acc \\| pseudo, y=0) | ratio |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -245,7 +245,7 @@ def paired(records: list[dict[str, Any]], base: str) -> str:
         if policy != base and other is not None:
             cells[(dataset, start, policy)].append(value - other)
     lines = [
-        f"| data set | start | policy | seeds | mean of (policy - {base}) | standard error |",
+        f"| data set | scenario | policy | seeds | mean of (policy - {base}) | standard error |",
         "|---|---|---|---|---|---|",
     ]
     for (dataset, start, policy), diffs in cells.items():
