@@ -518,6 +518,25 @@ def test_the_margin_is_measured_on_the_screen_which_must_reject_too(must_reject)
     np.testing.assert_array_equal(decisions.pseudo_labelled, expected.numpy())
 
 
+def _play(policy: PLOT, X: np.ndarray, y: np.ndarray, rng, sizes) -> None:
+    """Decide batches of these sizes and teach the policy the accepted rows' labels."""
+    for size in sizes:
+        rows = rng.integers(0, len(X), size)
+        accepted = rows[policy.decide(X[rows]).accept]
+        policy.learn(X[accepted], y[accepted])
+
+
+def _restart(original: PLOT, restored: PLOT) -> dict:
+    """Load ``original``'s checkpoint (through torch.save, weights only) into ``restored`` and
+    put the buffer back, as the engine does after a restart; the checkpoint."""
+    blob = io.BytesIO()
+    torch.save(original.state_dict(), blob)
+    state = torch.load(io.BytesIO(blob.getvalue()), weights_only=True)
+    restored.load_state_dict(state)
+    restored.restore_labelled(original._buffer.labelled_X, original._buffer.labelled_y)
+    return state
+
+
 def test_the_screen_survives_a_checkpoint():
     """A restart from a checkpoint (torch.save, weights only) with the buffer put back decides
     exactly as the policy that never stopped: the screen's weights are in the checkpoint."""
@@ -526,19 +545,11 @@ def test_the_screen_survives_a_checkpoint():
     y = (X[:, 0] + 0.5 * rng.normal(size=600) > 0).astype(np.int64)
     params = {**SMALL, "clone_steps": 10, "epsilon": 0.5, "screen_weight_decay": 1e-2}
     original = PLOT(3, seed=9, **params)
-    for _ in range(6):
-        rows = rng.integers(0, 600, 32)
-        decisions = original.decide(X[rows])
-        accepted = rows[decisions.accept]
-        original.learn(X[accepted], y[accepted])
-    blob = io.BytesIO()
-    torch.save(original.state_dict(), blob)
-    state = torch.load(io.BytesIO(blob.getvalue()), weights_only=True)
+    _play(original, X, y, rng, [32] * 6)
+    restored = PLOT(3, seed=0, **params)
+    state = _restart(original, restored)
     assert original._screen is not None
     assert torch.equal(state["screen_theta"], original._screen.theta)
-    restored = PLOT(3, seed=0, **params)
-    restored.load_state_dict(state)
-    restored.restore_labelled(original._buffer.labelled_X, original._buffer.labelled_y)
     assert restored._screen is not None
     assert torch.equal(restored._screen.theta, original._screen.theta)
     a, b = original.decide(X[300:364]), restored.decide(X[300:364])
@@ -811,18 +822,9 @@ def test_bootstrap_members_survive_a_checkpoint():
     y = (X[:, 0] + 0.5 * rng.normal(size=600) > 0).astype(np.int64)
     params = {"steps": 10, "clone_steps": 10, "coin": "bootstrap", "bootstrap_members": 3}
     original = PLOT(108, seed=9, **params)
-    for size in (32, 7, 19, 32, 3, 25):  # uneven arrivals
-        rows = rng.integers(0, 600, size)
-        decisions = original.decide(X[rows])
-        accepted = rows[decisions.accept]
-        original.learn(X[accepted], y[accepted])
-    blob = io.BytesIO()
-    torch.save(original.state_dict(), blob)
-    state = torch.load(io.BytesIO(blob.getvalue()), weights_only=True)
-    assert state["member_thetas"].shape[0] == 3
+    _play(original, X, y, rng, [32, 7, 19, 32, 3, 25])  # uneven arrivals
     restored = PLOT(108, seed=9, **params)
-    restored.load_state_dict(state)
-    restored.restore_labelled(original._buffer.labelled_X, original._buffer.labelled_y)
+    assert _restart(original, restored)["member_thetas"].shape[0] == 3
     for _ in range(4):
         rows = rng.integers(0, 600, 32)
         a, b = original.decide(X[rows]), restored.decide(X[rows])
