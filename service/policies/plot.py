@@ -95,8 +95,9 @@ class PLOT(Policy):
         ``l2_candidates > 1`` the selected candidate's), so that the share is a posterior of
         that model.
     bootstrap_prior
-        ``beta`` of ``coin="bootstrap"`` (1): the scale of the members' prior functions,
-        random networks drawn as the base network is initialised; 0: none. (Not ``prior``,
+        ``beta`` of ``coin="bootstrap"`` (3, the value round 17 chose on the XOR trap): the
+        scale of the members' prior functions, random networks drawn as the base network is
+        initialised; 0: none. (Not ``prior``,
         which is a Gaussian prior on the weights of every fit.)
     gamma
         ``gamma`` of ``coin="gap"`` (10, VW's ``--gamma_scale`` default, as ``vw_squarecb``).
@@ -323,7 +324,7 @@ class PLOT(Policy):
         coin: str = "constant",
         bootstrap_members: int = 4,
         bootstrap_training: str = "screen",
-        bootstrap_prior: float = 1.0,
+        bootstrap_prior: float = 3.0,
         gamma: float = 10.0,
         prior: float = 0.0,
         nu: float | None = None,
