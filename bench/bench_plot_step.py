@@ -41,7 +41,7 @@ ROUND_1_PLOT = functools.partial(
     margin_laplace=False,
 )
 # round 17's candidate: the coin from four bootstrap members, four more base fits per decide
-BOOTSTRAP_PLOT = functools.partial(PLOT, coin="bootstrap", bootstrap_prior=3.0)
+BOOTSTRAP_PLOT = functools.partial(PLOT, coin="bootstrap")
 
 
 class PlainTorchTrainer:

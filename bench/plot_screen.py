@@ -286,10 +286,9 @@ def main() -> None:
         "--paired", metavar="POLICY", help="with --table: also each policy minus this, by seed"
     )
     args = parser.parse_args()
+    seeds = [int(seed) for seed in args.seeds.split(",")] if args.seeds else None
     if args.trap:
-        print(
-            trap(args.policies.split(","), [int(s) for s in (args.seeds or "0,1,2,3,4").split(",")])
-        )
+        print(trap(args.policies.split(","), seeds or list(range(5))))
         return
     if args.table:
         records = [
@@ -298,18 +297,17 @@ def main() -> None:
             for line in Path(path).read_text().splitlines()
             if line.strip()
         ]
-        if args.seeds:
-            chosen = {int(seed) for seed in args.seeds.split(",")}
-            records = [record for record in records if record["seed"] in chosen]
+        if seeds:
+            records = [record for record in records if record["seed"] in seeds]
         print(table(records, args.stall, args.tail))
         if args.paired:
             print("\n" + paired(records, args.paired))
         return
     jobs: list[Job] = [
-        (dataset, spec, int(seed), args.steps, args.start, (args.label, args.positive, args.drop))
+        (dataset, spec, seed, args.steps, args.start, (args.label, args.positive, args.drop))
         for dataset in args.datasets.split(",")
         for spec in args.policies.split(",")
-        for seed in (args.seeds or "100,101").split(",")
+        for seed in seeds or [100, 101]
     ]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

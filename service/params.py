@@ -261,6 +261,11 @@ def effective_params(algorithm: str, params: dict[str, Any]) -> dict[str, Any]:
     return {**defaults, **params}
 
 
+def _bootstrap_members(full: dict[str, Any]) -> int:
+    """PLOT's bootstrap members (each a base-like fit and a network), 0 without the coin."""
+    return int(full["bootstrap_members"]) if full.get("coin") == "bootstrap" else 0
+
+
 def adam_steps(algorithm: str, params: dict[str, Any]) -> int:
     """Adam steps per decide at most: the base model's (times PLOT's ``l2_candidates``, each
     candidate a full base fit, plus one more fit for PLOT's screen and one per bootstrap member
@@ -283,9 +288,7 @@ def adam_steps(algorithm: str, params: dict[str, Any]) -> int:
         return steps
     clone = full["clone_steps"]
     fits = int(full.get("l2_candidates", 1)) + (full.get("screen_weight_decay") is not None)
-    if full.get("coin") == "bootstrap":
-        fits += int(full["bootstrap_members"])
-    base = steps * fits
+    base = steps * (fits + _bootstrap_members(full))
     return base + (8 * steps if clone is None else int(clone))
 
 
@@ -332,8 +335,8 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
         band = theta if full.get("nu") is not None else 0
         screen = theta if full.get("screen_weight_decay") is not None else 0
         k = int(full.get("l2_candidates", 1))
-        members = int(full["bootstrap_members"]) if full.get("coin") == "bootstrap" else 0
-        return theta + band + screen + (k * (theta + 1) if k > 1 else 0) + members * theta
+        members = _bootstrap_members(full) * theta
+        return theta + band + screen + (k * (theta + 1) if k > 1 else 0) + members
     if issubclass(kind, NeuralUCB):
         return 2 * theta
     if issubclass(kind, NeuralLinUCB):
