@@ -11,7 +11,7 @@ STAMP  := $(SIM)
 # The real data sets live beside the checkout (never copied in); override to point elsewhere.
 export PLOT_DATA_DIR ?= $(abspath ../shared/datasets)
 
-.PHONY: setup demo demo-serve test test-deps check lint bench bench-processes soak grid grid-incumbent heldout study recheck delay-study clean
+.PHONY: setup demo demo-serve test test-deps check lint bench bench-processes soak grid grid-incumbent grid-segment heldout study recheck delay-study clean
 
 $(VENV)/.installed-%: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -106,6 +106,12 @@ grid: $(DEV)
 grid-incumbent: $(DEV)
 	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) $(INCUMBENT_ARGS) \
 		--out runs/grid-incumbent
+# the incumbent served one segment only (README, "The lender's scenario"); plot_paper left out:
+# its 800-step clone would take most of the time, and it loses in the other two scenarios
+SEGMENT_POLICIES ?= greedy,greedy:optimizer=adamw:weight_decay=0.1,neuralucb:nu=4,neuralucb:nu=0.1:optimizer=adamw:weight_decay=0.1,vw_squarecb,plot
+grid-segment: $(DEV)
+	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(SEGMENT_POLICIES) $(INCUMBENT_ARGS) \
+		--incumbent-segment --out runs/grid-segment
 
 ## Loan books that no study round used (docs/RESULTS.md, "Loan books no study round saw"):
 ## German credit (1,000 loans, round 12), modeldata's credit_data (4,454, with missing values)

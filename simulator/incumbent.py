@@ -27,9 +27,24 @@ tuned to favour a policy):
    score is the incumbent's threshold: on later batches it would accept an applicant iff its
    score is at least that threshold.
 
+**A segment incumbent** (``--incumbent-segment``) is a harder test: a lender whose old rule
+served one segment of the population only (one region, one age band, one product), so that its
+book holds no outcome at all from the rest. It is the scorecard above, built on the segment:
+
+6. **Segment**: one encoded column ``j`` and its median ``m_j`` over the pool; the segment is
+   the applicants with ``x_j <= m_j``. The column is drawn uniformly among those whose segment
+   holds between 25% and 75% of the pool (``SEGMENT_SHARE``), so that both sides are
+   substantial (for a 0/1 column whose median is 0, the segment is the applicants without that
+   attribute). A book with no such column is refused.
+7. The scorecard's sample (step 2) is drawn from the segment's rows of the pool, and it lends to
+   the top ``round(F N_s)`` of the ``N_s`` history applicants inside the segment (the same N
+   applicants as without a segment), to nobody outside it; on later batches it lends to an
+   applicant iff the applicant is in the segment and scores at least the threshold.
+
 Randomness: the feature subset and the sample come from ``default_rng((seed, 2))``, the history
-applicants from ``default_rng((seed, 3))``, so the batches (``default_rng(seed)``) and delays
-(``default_rng((seed, 1))``) of an episode are the same whatever its start.
+applicants from ``default_rng((seed, 3))``, the segment's column from ``default_rng((seed, 4))``,
+so the batches (``default_rng(seed)``) and delays (``default_rng((seed, 1))``) of an episode are
+the same whatever its start, and a history without a segment is what it was before segments.
 """
 
 from __future__ import annotations
@@ -49,6 +64,26 @@ L2_PENALTY = 1.0
 """``lambda`` of the penalty ``(lambda / 2) ||w||^2`` on the standardised columns' weights."""
 NEWTON_ITERATIONS = 100
 NEWTON_TOLERANCE = 1e-10
+SEGMENT_SHARE = (0.25, 0.75)
+"""The share of the pool a segment incumbent's segment may hold, both bounds included."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The applicants a segment incumbent serves: those with ``x[column] <= cut``.
+
+    Examples
+    --------
+    >>> Segment(column=1, cut=0.0).contains(np.array([[5.0, 0.0], [5.0, 1.0]]))
+    array([ True, False])
+    """
+
+    column: int
+    cut: float
+
+    def contains(self, X: np.ndarray) -> np.ndarray:
+        """Whether each row of ``X`` is in the segment."""
+        return np.asarray(X)[:, self.column] <= self.cut
 
 
 @dataclass(frozen=True)
@@ -65,6 +100,8 @@ class Incumbent:
         The logistic regression on the standardised columns.
     threshold
         It accepts an applicant iff its score is at least this.
+    segment
+        The only applicants it lends to (a segment incumbent), or None for anyone.
     """
 
     features: np.ndarray
@@ -73,6 +110,7 @@ class Incumbent:
     weights: np.ndarray
     bias: float
     threshold: float
+    segment: Segment | None = None
 
     def score(self, X: np.ndarray) -> np.ndarray:
         """The scorecard's logit of repayment for each row of ``X`` (all d columns), float64."""
@@ -81,7 +119,8 @@ class Incumbent:
 
     def accepts(self, X: np.ndarray) -> np.ndarray:
         """Whether the incumbent would lend to each row of ``X``."""
-        return self.score(X) >= self.threshold
+        scored = self.score(X) >= self.threshold
+        return scored if self.segment is None else scored & self.segment.contains(X)
 
 
 @dataclass(frozen=True)
@@ -157,8 +196,34 @@ def history_pool(dataset: Dataset, order: str, n_history: int) -> np.ndarray | N
     return None
 
 
+def choose_segment(pool: np.ndarray, seed: int) -> Segment:
+    """The segment of a segment incumbent (step 6 of the module docstring), on the pool's rows.
+
+    Raises
+    ------
+    ValueError
+        If no column's segment holds between 25% and 75% of the pool.
+    """
+    cuts = np.median(pool, axis=0)
+    shares = (pool <= cuts).mean(axis=0)
+    low, high = SEGMENT_SHARE
+    columns = np.flatnonzero((shares >= low) & (shares <= high))
+    if len(columns) == 0:
+        raise ValueError(
+            "--incumbent-segment: no column of this data set splits it into a segment of "
+            f"{low:.0%} to {high:.0%} of its rows"
+        )
+    column = int(np.random.default_rng((seed, 4)).choice(columns))
+    return Segment(column, float(cuts[column]))
+
+
 def build_history(
-    dataset: Dataset, seed: int, n_history: int, accept_fraction: float, order: str = "iid"
+    dataset: Dataset,
+    seed: int,
+    n_history: int,
+    accept_fraction: float,
+    order: str = "iid",
+    segment: bool = False,
 ) -> History:
     """Fit the incumbent and let it decide the N history applicants (module docstring).
 
@@ -172,14 +237,18 @@ def build_history(
         N, history applicants: drawn with replacement for ``order="iid"``; the first N rows of
         the file for ``order="file"``.
     accept_fraction
-        F in (0, 1]: the incumbent lends to its top ``round(F N)``.
+        F in (0, 1]: the incumbent lends to its top ``round(F N)`` (of the ``N_s`` applicants
+        in its segment, with ``segment``).
     order
         The episode's order, ``"iid"`` or ``"file"``.
+    segment
+        Build a segment incumbent (steps 6 and 7 of the module docstring).
 
     Raises
     ------
     ValueError
-        If N < 1, F is not in (0, 1], or the incumbent would lend to nobody.
+        If N < 1, F is not in (0, 1], the incumbent would lend to nobody, or (with
+        ``segment``) no column makes a segment.
     """
     if n_history < 1:
         raise ValueError(f"--history must be at least 1, got {n_history}")
@@ -187,16 +256,13 @@ def build_history(
         raise ValueError(f"--incumbent-accept must be in (0, 1], got {accept_fraction}")
     n, d = dataset.X.shape
     pool = history_pool(dataset, order, n_history)
-    n_accept = math.floor(accept_fraction * (n_history if pool is None else len(pool)) + 0.5)
-    if n_accept < 1:
-        raise ValueError(
-            f"the incumbent accepts round({accept_fraction} x {n_history}) = 0 loans: "
-            "raise --history or --incumbent-accept"
-        )
+    candidates = np.arange(n) if pool is None else pool
+    served = choose_segment(dataset.X[candidates], seed) if segment else None
 
     rng = np.random.default_rng((seed, 2))
     features = np.sort(rng.choice(d, size=max(1, math.ceil(FEATURE_FRACTION * d)), replace=False))
-    candidates = np.arange(n) if pool is None else pool
+    if served is not None:
+        candidates = candidates[served.contains(dataset.X[candidates])]
     sample = rng.choice(candidates, size=min(SAMPLE_SIZE, len(candidates)), replace=False)
     X_sample = dataset.X[np.ix_(sample, features)].astype(np.float64)
     mean = X_sample.mean(axis=0)
@@ -206,9 +272,19 @@ def build_history(
 
     draws = np.random.default_rng((seed, 3))
     rows = draws.integers(0, n, size=n_history) if pool is None else pool
+    # the history applicants it may lend to, by position: everyone, or its segment's
+    eligible = (
+        np.arange(len(rows)) if served is None else np.flatnonzero(served.contains(dataset.X[rows]))
+    )
+    n_accept = math.floor(accept_fraction * len(eligible) + 0.5)
+    if n_accept < 1:
+        raise ValueError(
+            f"the incumbent accepts round({accept_fraction} x {len(eligible)}) = 0 loans: "
+            "raise --history or --incumbent-accept"
+        )
     scorecard = Incumbent(features, mean, std, weights, bias, threshold=-np.inf)
-    scores = scorecard.score(dataset.X[rows])
-    top = np.sort(np.argsort(-scores, kind="stable")[:n_accept])
-    threshold = float(scores[top].min())
-    incumbent = Incumbent(features, mean, std, weights, bias, threshold)
+    scores = scorecard.score(dataset.X[rows[eligible]])
+    top = np.sort(eligible[np.argsort(-scores, kind="stable")[:n_accept]])
+    threshold = float(scores[np.isin(eligible, top)].min())
+    incumbent = Incumbent(features, mean, std, weights, bias, threshold, served)
     return History(incumbent, rows, rows[top])

@@ -25,7 +25,7 @@ from simulator.baseline import Baseline
 from simulator.clients import PolicyClient
 from simulator.datasets import Dataset
 from simulator.delays import DelayQueue
-from simulator.incumbent import build_history
+from simulator.incumbent import History, build_history
 
 HISTORY_CHUNK = 5000  # loans per history import: the same grouping in process and over HTTP
 STARTS = ("cold", "incumbent")
@@ -43,6 +43,7 @@ class Episode:
     start: str = "cold"
     history: int = 2000
     incumbent_accept: float = 0.3
+    incumbent_segment: bool = False
 
 
 def batches(
@@ -60,6 +61,19 @@ def batches(
             yield np.arange(start, min(start + episode.batch, n))
     else:
         raise ValueError(f"order must be 'iid' or 'file', got {episode.order!r}")
+
+
+def episode_history(dataset: Dataset, episode: Episode) -> History:
+    """The incumbent and the loan book it left, for this episode's seed and settings (built for
+    a cold start too: every record reports against the incumbent)."""
+    return build_history(
+        dataset,
+        episode.seed,
+        episode.history,
+        episode.incumbent_accept,
+        episode.order,
+        episode.incumbent_segment,
+    )
 
 
 def run_episode(
@@ -80,9 +94,7 @@ def run_episode(
     if episode.start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {episode.start!r}")
     started = time.perf_counter()
-    history = build_history(
-        dataset, episode.seed, episode.history, episode.incumbent_accept, episode.order
-    )
+    history = episode_history(dataset, episode)
     incumbent = history.incumbent
     first_row = 0
     if episode.start == "incumbent":
@@ -110,6 +122,10 @@ def run_episode(
     # accepts among them; the incumbent's own reward on the same applicants
     incumbent_seen, incumbent_agreed = np.zeros(2, int), np.zeros(2, int)
     incumbent_reward = 0.0
+    # a segment incumbent: batch applicants outside its segment by true label, [y=0, y=1],
+    # the policy's accepts among them, and its reward there
+    outside_seen, outside_accepted = np.zeros(2, int), np.zeros(2, int)
+    outside_reward = 0.0
 
     if schedule is None:
         schedule = batches(dataset, episode, sampler, first_row)
@@ -140,6 +156,11 @@ def run_episode(
         np.add.at(incumbent_seen, incumbent_lends.astype(int), 1)
         np.add.at(incumbent_agreed, incumbent_lends[decisions.accept].astype(int), 1)
         incumbent_reward += float((incumbent_lends * y_reward[rows]).sum())
+        if incumbent.segment is not None:
+            outside = ~incumbent.segment.contains(dataset.X[rows])
+            np.add.at(outside_seen, labels[outside], 1)
+            np.add.at(outside_accepted, labels[outside & decisions.accept], 1)
+            outside_reward += float(r_policy[outside].sum())
 
         accepted = np.flatnonzero(decisions.accept)
         delays.push(t, [(ids[i], rows[i]) for i in accepted])
@@ -191,7 +212,23 @@ def run_episode(
         else None,
         "incumbent_reward": incumbent_reward,
         "incumbent_accept_rate": float(incumbent_seen[1] / max(n_decided, 1)),
+        "incumbent_segment": episode.incumbent_segment,
+        # with a segment incumbent: its column, and how the policy fared outside the segment
+        "segment_column": None if incumbent.segment is None else incumbent.segment.column,
+        "outside_segment_share": _share(outside_seen.sum(), n_decided, incumbent.segment),
+        "outside_segment_accept_rate_pos": _share(
+            outside_accepted[1], outside_seen[1], incumbent.segment
+        ),
+        "outside_segment_accept_rate_neg": _share(
+            outside_accepted[0], outside_seen[0], incumbent.segment
+        ),
+        "outside_segment_reward": None if incumbent.segment is None else outside_reward,
         "wall_s": time.perf_counter() - started,
         "regret_curve": regret_curve,
         "reward_curve": reward_curve,
     }
+
+
+def _share(part: int, whole: int, segment: object) -> float | None:
+    """``part / whole`` of a segment incumbent's record; None without a segment or a whole."""
+    return float(part / whole) if segment is not None and whole else None

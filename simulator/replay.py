@@ -45,8 +45,8 @@ from simulator.controls import (
     window_spend,
 )
 from simulator.datasets import Dataset
-from simulator.incumbent import History, Incumbent, build_history
-from simulator.protocol import Episode, batches, run_episode
+from simulator.incumbent import History, Incumbent
+from simulator.protocol import Episode, batches, episode_history, run_episode
 from simulator.report import write_report
 from simulator.runs import (
     Args,
@@ -360,9 +360,7 @@ def replay(args: ReplayArgs, url: str) -> Iterator[dict[str, Any]]:
                 client: HttpClient
                 schedule = None
                 if controls.active:
-                    history = build_history(
-                        dataset, run.seed, args.history, args.incumbent_accept, args.order
-                    )
+                    history = episode_history(dataset, episode)
                     controlled = ControlledClient.start(
                         http,
                         run.algorithm,

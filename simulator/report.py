@@ -27,8 +27,9 @@ def _mean_std(values: list[float | None]) -> str:
 def run_label(record: dict[str, Any]) -> str:
     """The policy label, with the start, delay and order when they are not the paper's.
 
-    An incumbent start names its history size and the incumbent's acceptance share, so runs of
-    one policy from a cold and from an incumbent start (or from two books) are never merged.
+    An incumbent start names its history size and the incumbent's acceptance share (and
+    "segment" for a segment incumbent), so runs of one policy from a cold and from an incumbent
+    start (or from two books) are never merged.
     Records written before the start existed are cold starts.
 
     Examples
@@ -38,6 +39,9 @@ def run_label(record: dict[str, Any]) -> str:
     >>> run_label({"policy": "plot", "start": "incumbent", "history": 2000,
     ...            "incumbent_accept": 0.3, "delay": "fixed:5"})
     'plot @ incumbent N=2000 F=0.3 @ delay fixed:5'
+    >>> run_label({"policy": "plot", "start": "incumbent", "history": 2000,
+    ...            "incumbent_accept": 0.3, "incumbent_segment": True})
+    'plot @ incumbent N=2000 F=0.3 segment'
     """
     label = record["policy"]
     if record.get("start", "cold") != "cold":
@@ -46,6 +50,8 @@ def run_label(record: dict[str, Any]) -> str:
             label += f" N={record['history']}"
         if "incumbent_accept" in record:
             label += f" F={record['incumbent_accept']:g}"
+        if record.get("incumbent_segment"):
+            label += " segment"
     if record.get("delay", "0") != "0":
         label += f" @ delay {record['delay']}"
     if record.get("order", "iid") != "iid":
@@ -184,6 +190,40 @@ def rank_table(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def segment_table(records: list[dict[str, Any]]) -> str:
+    """Runs from a segment incumbent's book: how each policy fared with the applicants outside
+    the segment, of whom its starting data hold no outcome. "" when no record has a segment.
+
+    Examples
+    --------
+    >>> record = {"dataset": "adult", "policy": "greedy", "seed": 0, "reward": 10.0,
+    ...           "start": "incumbent", "history": 2000, "incumbent_accept": 0.3,
+    ...           "incumbent_segment": True, "segment_column": 4, "outside_segment_share": 0.5,
+    ...           "outside_segment_accept_rate_pos": 0.75, "outside_segment_accept_rate_neg": 0.25,
+    ...           "outside_segment_reward": 3.0}
+    >>> segment_table([record]).splitlines()[-1].split(" | ")[2:]
+    ['1', '4', '0.500', '10.00 ± 0.00', '3.00 ± 0.00', '0.750 ± 0.000', '0.250 ± 0.000 |']
+    """
+    lines = [
+        "| data set | policy | seeds | segment columns | share outside | reward "
+        "| reward outside | accept rate outside, y=1 | accept rate outside, y=0 |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (dataset, policy), runs in group_runs(records).items():
+        if not runs[0].get("incumbent_segment"):
+            continue
+        columns = ",".join(str(c) for c in sorted({r["segment_column"] for r in runs}))
+        lines.append(
+            f"| {dataset} | {policy} | {len(runs)} | {columns} "
+            f"| {np.mean([r['outside_segment_share'] for r in runs]):.3f} "
+            f"| {_mean_std([r['reward'] for r in runs])} "
+            f"| {_mean_std([r['outside_segment_reward'] for r in runs])} "
+            f"| {_mean_rate([r['outside_segment_accept_rate_pos'] for r in runs])} "
+            f"| {_mean_rate([r['outside_segment_accept_rate_neg'] for r in runs])} |"
+        )
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
+
+
 def _number(value: float | None, digits: int = 3) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
@@ -298,6 +338,9 @@ def write_report(records: list[dict[str, Any]], out: Path, title: str, command: 
     if ranks:
         text += ["Rank by mean reward (1 = the most), among the policies run in every column:"]
         text += ["", ranks]
+    segments = segment_table(records)
+    if segments:
+        text += ["## Outside the segment incumbent's segment", "", segments]
     controls = controls_tables(records)
     if controls:
         text += ["## Lending controls", "", controls]

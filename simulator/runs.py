@@ -60,6 +60,9 @@ class Args:
     """N, history applicants the incumbent decides before batch 1 (--start incumbent)"""
     incumbent_accept: float = 0.3
     """F, the share of the history applicants the incumbent lends to (its top F by score)"""
+    incumbent_segment: bool = False
+    """the incumbent served one segment only (x_j <= median for a column j drawn by the seed):
+    the history holds no outcome from outside it (simulator/incumbent.py)"""
     label: str | None = None
     """csv data sets: the label column"""
     positive: str | None = None
@@ -118,6 +121,7 @@ def episode_of(args: Args, seed: int) -> Episode:
         args.start,
         args.history,
         args.incumbent_accept,
+        args.incumbent_segment,
     )
 
 

@@ -187,3 +187,25 @@ def test_plot_sim_replay_and_plot_sim_alone_both_run(tmp_path):
     assert http["accept_rate_incumbent_rejects"] == local["accept_rate_incumbent_rejects"]
     assert "plot-sim replay --spawn" in (tmp_path / "replay" / "summary.md").read_text()
     assert bare["exploratory_accepts"] >= 8  # the cold start lends to its first batch whole
+
+
+def test_both_commands_start_from_a_segment_incumbent_alike(tmp_path):
+    """--incumbent-segment reaches the history of both runners: the replay over HTTP imports
+    the same segment-only book as the in-process run, decides alike, and both summaries report
+    the applicants outside the segment."""
+    flags = ["--dataset", "synthetic", "--policy", "greedy", "--seeds", "1", "--steps", "8"]
+    flags += ["--batch", "16", "--param", "steps=10", "--baseline-steps", "100"]
+    flags += ["--start", "incumbent", "--history", "300", "--incumbent-segment"]
+    local = experiment.main([*flags, "--workers", "1", "--out", str(tmp_path / "local")])
+    http = replay.main([*flags, "--spawn", "--out", str(tmp_path / "http")])
+    ((local_record,), (http_record,)) = local, http
+    for record in (local_record, http_record):
+        assert record["incumbent_segment"] is True and record["segment_column"] is not None
+        assert 0 < record["outside_segment_share"] < 1
+    assert http_record["regret_curve"] == local_record["regret_curve"]
+    assert http_record["history_loans"] == local_record["history_loans"]
+    assert http_record["outside_segment_reward"] == local_record["outside_segment_reward"]
+    for folder in ("local", "http"):
+        summary = (tmp_path / folder / "summary.md").read_text()
+        assert "## Outside the segment incumbent's segment" in summary
+        assert "greedy @ incumbent N=300 F=0.3 segment" in summary

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -11,7 +12,7 @@ import pytest
 from service.policies import Decisions
 from simulator.baseline import Baseline
 from simulator.datasets import Dataset, load_dataset
-from simulator.incumbent import build_history, fit_logistic
+from simulator.incumbent import SEGMENT_SHARE, build_history, fit_logistic
 from simulator.protocol import Episode, batches, run_episode
 
 
@@ -96,6 +97,65 @@ def test_file_order_takes_the_history_from_the_first_rows(synthetic):
     np.testing.assert_array_equal(first, np.arange(400, 410))
 
 
+def test_a_segment_incumbent_lends_inside_its_segment_only(synthetic):
+    """Steps 6 and 7: a column whose median splits the pool 25-75%; the scorecard fitted and
+    lending there only, to its top F of the same N applicants."""
+    plain = build_history(synthetic, seed=3, n_history=1000, accept_fraction=0.3)
+    history = build_history(synthetic, seed=3, n_history=1000, accept_fraction=0.3, segment=True)
+    segment = history.incumbent.segment
+    assert plain.incumbent.segment is None and segment is not None
+    column = synthetic.X[:, segment.column]
+    assert segment.cut == float(np.median(column))
+    low, high = SEGMENT_SHARE
+    assert low <= (column <= segment.cut).mean() <= high
+    # the same N applicants; it lends to round(F N_s) of those inside, by score
+    np.testing.assert_array_equal(history.rows, plain.rows)
+    inside = segment.contains(synthetic.X[history.rows])
+    assert 0 < inside.sum() < 1000
+    assert len(history.accepted) == math.floor(0.3 * inside.sum() + 0.5)
+    assert segment.contains(synthetic.X[history.accepted]).all()
+    scores = history.incumbent.score(synthetic.X[history.rows])
+    granted = np.isin(np.arange(1000), np.flatnonzero(inside)) & np.isin(
+        history.rows, history.accepted
+    )
+    assert scores[granted].min() == history.incumbent.threshold
+    assert scores[granted].min() >= scores[inside & ~granted].max()
+    # later: nobody outside the segment, however high the score
+    X = synthetic.X[history.rows]
+    outside_and_high = ~inside & (scores >= history.incumbent.threshold)
+    assert outside_and_high.any() and not history.incumbent.accepts(X[outside_and_high]).any()
+    np.testing.assert_array_equal(
+        history.incumbent.accepts(X[inside]), scores[inside] >= history.incumbent.threshold
+    )
+    # the scorecard is fitted on the segment: another fit than the plain incumbent's
+    assert not np.array_equal(history.incumbent.weights, plain.incumbent.weights)
+    # seeded, its own generator: another seed, another column (for one of these seeds)
+    again = build_history(synthetic, seed=3, n_history=1000, accept_fraction=0.3, segment=True)
+    np.testing.assert_array_equal(again.accepted, history.accepted)
+    columns = {
+        build_history(synthetic, s, 200, 0.3, segment=True).incumbent.segment.column  # type: ignore[union-attr]
+        for s in range(6)
+    }
+    assert len(columns) > 1
+
+
+def test_a_book_without_a_segment_is_refused(synthetic):
+    """No column splits it 25-75% (every column constant, or one value for 90% of rows)."""
+    names = ["a", "b", "c"]
+    flat = np.repeat(np.eye(1, 3, dtype=np.float32), 100, axis=0)
+    skewed = flat.copy()
+    skewed[:10, 1] = 1.0  # 90% of the rows at the median: a segment of all or of 10%
+    for X in (flat, skewed):
+        book = Dataset("book", X, synthetic.y[:100], names)
+        with pytest.raises(ValueError, match="--incumbent-segment"):
+            build_history(book, 0, 50, 0.3, segment=True)
+    one = skewed.copy()
+    one[:40, 2] = -1.0  # column c: 40% below its median of 0, so at most the median: 100%...
+    one[40:70, 2] = 1.0  # ...unless 30% lie above it: then 70% at most the median
+    book = Dataset("book", one, synthetic.y[:100], names)
+    assert build_history(book, 0, 50, 0.3, segment=True).incumbent.segment.column == 2  # type: ignore[union-attr]
+
+
 @pytest.mark.parametrize(
     ("n_history", "fraction", "message"),
     [(0, 0.3, "--history"), (10, 0.0, "--incumbent-accept"), (10, 1.5, "--incumbent-accept"),
@@ -138,6 +198,40 @@ def test_an_incumbent_episode_imports_the_book_and_reports_against_it(synthetic)
     assert cold_client.imports == [] and cold["history_loans"] == 0 and cold["start"] == "cold"
     assert cold["incumbent_reward"] == record["incumbent_reward"]
     assert cold["regret_curve"] == record["regret_curve"]  # same batches, same scripted accepts
+
+
+def test_a_segment_episode_reports_the_applicants_outside_the_segment(synthetic):
+    baseline = Baseline(np.ones(len(synthetic.y), bool), 0.5)
+    episode = Episode(steps=20, batch=16, seed=5, start="incumbent", history=300)
+    segmented = dataclasses.replace(episode, incumbent_segment=True)
+    client = AcceptClient()
+    record = run_episode(client, synthetic, baseline, segmented)
+
+    history = build_history(synthetic, 5, 300, 0.3, segment=True)
+    segment = history.incumbent.segment
+    ((X, _),) = client.imports
+    np.testing.assert_array_equal(X, synthetic.X[history.accepted])
+    rows = np.concatenate(list(batches(synthetic, episode, np.random.default_rng(5))))
+    outside = ~segment.contains(synthetic.X[rows])  # type: ignore[union-attr]
+    y, policy = synthetic.y[rows], np.arange(len(rows)) % 2 == 1
+    assert record["incumbent_segment"] is True
+    assert record["segment_column"] == segment.column  # type: ignore[union-attr]
+    assert record["outside_segment_share"] == pytest.approx(outside.mean())
+    assert record["outside_segment_accept_rate_pos"] == pytest.approx(
+        policy[outside & (y == 1)].mean()
+    )
+    assert record["outside_segment_accept_rate_neg"] == pytest.approx(
+        policy[outside & (y == 0)].mean()
+    )
+    assert record["outside_segment_reward"] == float((policy * (2 * y - 1))[outside].sum())
+    # the incumbent the record reports against is the segment's: nobody outside is its accept
+    lends = history.incumbent.accepts(synthetic.X[rows])
+    assert not lends[outside].any()
+    assert record["incumbent_accept_rate"] == pytest.approx(lends.mean())
+
+    plain = run_episode(AcceptClient(), synthetic, baseline, episode)
+    assert plain["incumbent_segment"] is False and plain["segment_column"] is None
+    assert plain["outside_segment_share"] is None and plain["outside_segment_reward"] is None
 
 
 def test_an_unknown_start_is_refused(synthetic):

@@ -13,7 +13,7 @@ from service.policies import make_policy
 from simulator.baseline import fit_baseline
 from simulator.clients import LocalClient, RecordingClient
 from simulator.datasets import load_dataset
-from simulator.protocol import Episode, run_episode
+from simulator.protocol import Episode, episode_history, run_episode
 from simulator.replay import HttpClient
 
 PARAMS = {"plot": {"steps": 20, "clone_steps": 40, "epsilon": 0.3}, "neuralucb": {"steps": 20}}
@@ -80,22 +80,29 @@ def test_http_replay_matches_with_an_exploration_budget(synthetic, http):
     assert all(d.exploratory.sum() <= 1 for d in remote.decisions)
 
 
+@pytest.mark.parametrize("segment", [False, True])
 @pytest.mark.parametrize("algorithm", ["plot", "greedy"])
-def test_http_replay_matches_with_an_incumbent_start(algorithm, http):
+def test_http_replay_matches_with_an_incumbent_start(algorithm, segment, http):
     """--start incumbent: the loan book goes through POST .../history, the same rows as the
-    in-process runner's learn, so the two make the same decisions from batch 1 on."""
+    in-process runner's learn, so the two make the same decisions from batch 1 on; from a
+    segment incumbent's book too."""
     dataset = load_dataset("xor", seed=0)
     baseline = fit_baseline(dataset, steps=300)
-    episode = Episode(steps=12, batch=16, seed=2, start="incumbent", history=500)
+    episode = Episode(
+        steps=12, batch=16, seed=2, start="incumbent", history=500, incumbent_segment=segment
+    )
     params = {"seed": 2, **PARAMS["plot"]} if algorithm == "plot" else {"seed": 2, "steps": 20}
     _, remote, local_record, remote_record = play_both(
         http, algorithm, params, dataset, baseline, episode
     )
-    for key in ("regret_curve", "reward", "accept_rate_incumbent_rejects", "incumbent_reward"):
+    keys = ["regret_curve", "reward", "accept_rate_incumbent_rejects", "incumbent_reward"]
+    for key in [*keys, "outside_segment_reward", "outside_segment_accept_rate_pos"]:
         assert local_record[key] == remote_record[key], key
-    # no accept-all first batch: the first decide already used a trained model
-    assert not remote.decisions[0].accept.all()
-    assert 0 < remote.decisions[0].p_base.min() < 0.5 < remote.decisions[0].p_base.max()
+    if not segment:  # no accept-all first batch: the first decide already used a trained model
+        assert not remote.decisions[0].accept.all()
+        assert 0 < remote.decisions[0].p_base.min() < 0.5 < remote.decisions[0].p_base.max()
     stats = http.get(f"/v1/policies/{remote.client.name}").json()["stats"]
-    assert stats["history"] == remote_record["history_loans"] == 150
+    book = len(episode_history(dataset, episode).accepted)
+    assert stats["history"] == remote_record["history_loans"] == book
+    assert book == 150 if not segment else 0 < book < 150
     assert stats["decisions"] == 12 * 16
