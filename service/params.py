@@ -344,7 +344,8 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
     return theta
 
 
-# The parameters each estimate grows with: a refusal names them, so a client knows what to lower.
+# The parameters each estimate grows with: a refusal names those that count for the spec
+# (_lowerable), so a client knows what to lower.
 _WORK_PARAMS = (
     "steps",
     "clone_steps",
@@ -356,11 +357,31 @@ _WORK_PARAMS = (
 _CHECKPOINT_PARAMS = ("hidden", "l2_candidates", "bootstrap_members")
 
 
+def _lowerable(algorithm: str, params: dict[str, Any], names: tuple[str, ...]) -> list[str]:
+    """Those of ``names`` the policy takes whose lowering would lower this spec's estimate:
+    PLOT's members count only with its bootstrap coin, its L2 candidates only from two on.
+
+    Examples
+    --------
+    >>> _lowerable("plot", {}, _CHECKPOINT_PARAMS)
+    ['hidden']
+    >>> _lowerable("plot", {"coin": "bootstrap", "l2_candidates": 2}, _CHECKPOINT_PARAMS)
+    ['hidden', 'l2_candidates', 'bootstrap_members']
+    """
+    full = effective_params(algorithm, params)
+    inert = set()
+    if _bootstrap_members(full) == 0:
+        inert.add("bootstrap_members")
+    if int(full.get("l2_candidates", 1)) <= 1:
+        inert.add("l2_candidates")
+    allowed = hyper_parameter_names(algorithm)
+    return [name for name in names if name in allowed and name not in inert]
+
+
 def _check_cost(
     algorithm: str, params: dict[str, Any], n_features: int, limits: CostLimits | None
 ) -> None:
     limits = limits or CostLimits.from_settings(Settings())
-    allowed = hyper_parameter_names(algorithm)
     problems = []
     work = training_work(algorithm, params, n_features)
     if work > limits.max_training_work:
@@ -371,8 +392,7 @@ def _check_cost(
         )
         problems += [
             Problem((*PARAMS_LOC, name), msg, "too_costly")
-            for name in _WORK_PARAMS
-            if name in allowed
+            for name in _lowerable(algorithm, params, _WORK_PARAMS)
         ]
     numbers = checkpoint_numbers(algorithm, params, n_features)
     if numbers > limits.max_checkpoint_params:
@@ -382,8 +402,7 @@ def _check_cost(
         )
         problems += [
             Problem((*PARAMS_LOC, name), msg, "too_costly")
-            for name in _CHECKPOINT_PARAMS
-            if name in allowed
+            for name in _lowerable(algorithm, params, _CHECKPOINT_PARAMS)
         ]
     if problems:
         raise InvalidInput(problems)

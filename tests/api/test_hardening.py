@@ -47,6 +47,14 @@ def test_a_policy_that_would_train_for_hours_is_refused_naming_its_parameters(cl
     for name in ("steps", "clone_steps", "hidden", "batch_size"):
         assert ("body", "params", name) in locs
     assert {d["type"] for d in response.json()["detail"]} == {"too_costly"}
+    # only what counts for this spec is named: no members without the bootstrap coin, no L2
+    # candidates at one (lowering either would change nothing)
+    for inert in ("bootstrap_members", "l2_candidates"):
+        assert ("body", "params", inert) not in locs
+    members = {"hidden": 4096, "steps": 100_000, "coin": "bootstrap", "l2_candidates": 2}
+    locs = _locs(_create(client, "plot", {**members, "weight_decay": 1e-4}, 4096))
+    assert ("body", "params", "bootstrap_members") in locs
+    assert ("body", "params", "l2_candidates") in locs
     # many tiny steps cost too: a step has a fixed cost whatever the network's size
     response = _create(client, "greedy", {"hidden": 1, "steps": 100_000, "batch_size": 1}, 1)
     assert response.status_code == 422, response.text
