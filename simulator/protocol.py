@@ -123,8 +123,9 @@ def run_episode(
     incumbent_seen, incumbent_agreed = np.zeros(2, int), np.zeros(2, int)
     incumbent_reward = 0.0
     # a segment incumbent: batch applicants outside its segment by true label, [y=0, y=1],
-    # the policy's accepts among them, and its reward there
+    # the policy's and the full-data baseline's accepts among them, and the policy's reward there
     outside_seen, outside_accepted = np.zeros(2, int), np.zeros(2, int)
+    outside_baseline = np.zeros(2, int)
     outside_reward = 0.0
 
     if schedule is None:
@@ -160,6 +161,7 @@ def run_episode(
             outside = ~incumbent.segment.contains(dataset.X[rows])
             np.add.at(outside_seen, labels[outside], 1)
             np.add.at(outside_accepted, labels[outside & decisions.accept], 1)
+            np.add.at(outside_baseline, labels[outside & baseline.accept[rows]], 1)
             outside_reward += float(r_policy[outside].sum())
 
         accepted = np.flatnonzero(decisions.accept)
@@ -223,6 +225,13 @@ def run_episode(
             outside_accepted[0], outside_seen[0], incumbent.segment
         ),
         "outside_segment_reward": None if incumbent.segment is None else outside_reward,
+        # what was there to find: the full-data baseline's acceptance outside, by label
+        "outside_segment_baseline_accept_rate_pos": _share(
+            outside_baseline[1], outside_seen[1], incumbent.segment
+        ),
+        "outside_segment_baseline_accept_rate_neg": _share(
+            outside_baseline[0], outside_seen[0], incumbent.segment
+        ),
         "wall_s": time.perf_counter() - started,
         "regret_curve": regret_curve,
         "reward_curve": reward_curve,

@@ -192,7 +192,8 @@ def rank_table(records: list[dict[str, Any]]) -> str:
 
 def segment_table(records: list[dict[str, Any]]) -> str:
     """Runs from a segment incumbent's book: how each policy fared with the applicants outside
-    the segment, of whom its starting data hold no outcome. "" when no record has a segment.
+    the segment, of whom its starting data hold no outcome, beside the full-data baseline's
+    acceptance there (what there was to find). "" when no record has a segment.
 
     Examples
     --------
@@ -200,14 +201,17 @@ def segment_table(records: list[dict[str, Any]]) -> str:
     ...           "start": "incumbent", "history": 2000, "incumbent_accept": 0.3,
     ...           "incumbent_segment": True, "segment_column": 4, "outside_segment_share": 0.5,
     ...           "outside_segment_accept_rate_pos": 0.75, "outside_segment_accept_rate_neg": 0.25,
-    ...           "outside_segment_reward": 3.0}
-    >>> segment_table([record]).splitlines()[-1].split(" | ")[2:]
-    ['1', '4', '0.500', '10.00 ± 0.00', '3.00 ± 0.00', '0.750 ± 0.000', '0.250 ± 0.000 |']
+    ...           "outside_segment_reward": 3.0, "outside_segment_baseline_accept_rate_pos": 0.5,
+    ...           "outside_segment_baseline_accept_rate_neg": 0.0}
+    >>> segment_table([record]).splitlines()[-1].split(" | ")[2:]  # doctest: +NORMALIZE_WHITESPACE
+    ['1', '4', '0.500', '10.00 ± 0.00', '3.00 ± 0.00', '0.750 ± 0.000', '0.250 ± 0.000',
+     '0.500 ± 0.000', '0.000 ± 0.000 |']
     """
     lines = [
         "| data set | policy | seeds | segment columns | share outside | reward "
-        "| reward outside | accept rate outside, y=1 | accept rate outside, y=0 |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| reward outside | accept rate outside, y=1 | accept rate outside, y=0 "
+        "| the baseline's, y=1 | the baseline's, y=0 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (dataset, policy), runs in group_runs(records).items():
         if not runs[0].get("incumbent_segment"):
@@ -219,7 +223,9 @@ def segment_table(records: list[dict[str, Any]]) -> str:
             f"| {_mean_std([r['reward'] for r in runs])} "
             f"| {_mean_std([r['outside_segment_reward'] for r in runs])} "
             f"| {_mean_rate([r['outside_segment_accept_rate_pos'] for r in runs])} "
-            f"| {_mean_rate([r['outside_segment_accept_rate_neg'] for r in runs])} |"
+            f"| {_mean_rate([r['outside_segment_accept_rate_neg'] for r in runs])} "
+            f"| {_mean_rate([r.get('outside_segment_baseline_accept_rate_pos') for r in runs])} "
+            f"| {_mean_rate([r.get('outside_segment_baseline_accept_rate_neg') for r in runs])} |"
         )
     return "\n".join(lines) + "\n" if len(lines) > 2 else ""
 

@@ -201,7 +201,7 @@ def test_an_incumbent_episode_imports_the_book_and_reports_against_it(synthetic)
 
 
 def test_a_segment_episode_reports_the_applicants_outside_the_segment(synthetic):
-    baseline = Baseline(np.ones(len(synthetic.y), bool), 0.5)
+    baseline = Baseline(np.arange(len(synthetic.y)) % 3 == 0, 0.5)  # lends to every third row
     episode = Episode(steps=20, batch=16, seed=5, start="incumbent", history=300)
     segmented = dataclasses.replace(episode, incumbent_segment=True)
     client = AcceptClient()
@@ -224,6 +224,13 @@ def test_a_segment_episode_reports_the_applicants_outside_the_segment(synthetic)
         policy[outside & (y == 0)].mean()
     )
     assert record["outside_segment_reward"] == float((policy * (2 * y - 1))[outside].sum())
+    third = rows % 3 == 0
+    assert record["outside_segment_baseline_accept_rate_pos"] == pytest.approx(
+        third[outside & (y == 1)].mean()
+    )
+    assert record["outside_segment_baseline_accept_rate_neg"] == pytest.approx(
+        third[outside & (y == 0)].mean()
+    )
     # the incumbent the record reports against is the segment's: nobody outside is its accept
     lends = history.incumbent.accepts(synthetic.X[rows])
     assert not lends[outside].any()
