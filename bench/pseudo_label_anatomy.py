@@ -28,6 +28,17 @@ behind PLOT's ``decide_with="band"`` (docs/RESULTS.md, round 8):
 
     python bench/pseudo_label_anatomy.py --dataset mnist --steps 1000 --seed 127 \
         --policies plot,plot:decide_with=band --spill
+
+With ``--exposure`` a table per policy and quarter of the run counts how often the clone's
+minibatches drew each pseudo row: the clone trains on ``D_t`` plus the pseudo rows by uniform
+minibatches, so with ``n`` labelled rows a pseudo row is drawn about ``clone_steps x batch_size /
+n`` times, and once ``n`` passes that budget most clones never train on their pseudo points. It
+splits the clone's acceptance of pseudo-labelled applicants, by label, into those whose row was
+drawn at least once and those never drawn (whose acceptance is the extra training's, not the
+pseudo label's):
+
+    python bench/pseudo_label_anatomy.py --dataset adult --steps 2000 --seed 219 \
+        --policies plot --exposure
 """
 
 from __future__ import annotations
@@ -42,13 +53,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from service.policies import make_policy
+from service.policies import make_policy, trainer
 from service.policies.network import MLP
 from service.policies.plot import PLOT
 from simulator.datasets import load_dataset
 from simulator.specs import parse_policy
 
 BUCKETS = [-np.inf, -20, -10, -5, -2, -1, 0]
+_MINIBATCH_INDICES = trainer._minibatch_indices  # the trainer's own, which Exposure wraps
 
 
 @dataclass
@@ -79,6 +91,109 @@ class NullClone:
         )
         self.last = null
         return clone
+
+
+class Exposure:
+    """While open, wraps a PLOT policy's ``_optimistic_clone`` and the trainer's minibatch
+    draws, so that ``last`` holds, after each clone, how many times each pseudo row was drawn
+    (in the order of the batch's pseudo-labelled applicants; None for a batch without a clone).
+    Leaving the ``with`` block puts both back.
+
+    Examples
+    --------
+    >>> from simulator.datasets import load_dataset
+    >>> data = load_dataset("xor", seed=0)
+    >>> policy = make_policy("plot", 2, seed=0, epsilon=1.0, margin=None)
+    >>> policy.learn(data.X[:40], data.y[:40])
+    >>> with Exposure(policy) as probe:
+    ...     decisions = policy.decide(data.X[40:72])
+    >>> bool(len(probe.last) == decisions.pseudo_labelled.sum() > 0)
+    True
+    >>> # 100 clone steps of 32 rows over 40 labelled rows and the pseudo rows: every one drawn
+    >>> bool((probe.last > 0).all()) and int(probe.last.sum()) <= 100 * 32
+    True
+    >>> trainer._minibatch_indices is _MINIBATCH_INDICES
+    True
+    """
+
+    def __init__(self, policy: PLOT) -> None:
+        self.policy = policy
+        self.last: np.ndarray | None = None
+        self._pseudo = 0
+        self._rows = np.empty(0, np.int64)
+        self._drawn: list[np.ndarray] = []
+
+    def __enter__(self) -> Exposure:
+        original_clone = self.policy._optimistic_clone
+
+        def clone(pseudo_X: torch.Tensor) -> MLP:
+            self._pseudo, self._drawn = len(pseudo_X), []
+            try:
+                model = original_clone(pseudo_X)
+            finally:
+                self._pseudo = 0
+            drawn = np.concatenate(self._drawn) if self._drawn else np.empty(0, np.int64)
+            self.last = (drawn[:, None] == self._rows[None, :]).sum(0)
+            return model
+
+        def draws(rows: np.ndarray, *args: Any) -> Any:
+            for idx in _MINIBATCH_INDICES(rows, *args):
+                if self._pseudo:  # a clone's fit: its last rows are the staged pseudo rows
+                    self._rows = np.asarray(rows)[-self._pseudo :]
+                    self._drawn.append(idx.numpy().ravel())
+                yield idx
+
+        self.policy._optimistic_clone = clone  # type: ignore[method-assign]
+        trainer._minibatch_indices = draws  # type: ignore[assignment]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        del self.policy._optimistic_clone  # the instance attribute: the method shows again
+        trainer._minibatch_indices = _MINIBATCH_INDICES
+
+
+def exposure(spec: str, dataset_name: str, steps: int, seed: int) -> list[str]:
+    """The ``--exposure`` table's rows for one PLOT spec: per quarter of the run."""
+    dataset = load_dataset(dataset_name)
+    algorithm, params = parse_policy(spec, {})
+    policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
+    if not isinstance(policy, PLOT):
+        raise SystemExit(f"--exposure needs a PLOT policy, got {spec!r}")
+    rng = np.random.default_rng(seed)
+    quarters: list[dict[str, list[Any]]] = [
+        {"n": [], "draws": [], "label": [], "accept": []} for _ in range(4)
+    ]
+    with Exposure(policy) as probe:
+        for t in tqdm(range(steps), desc=spec, leave=False):
+            rows = rng.integers(0, len(dataset.y), size=32)
+            X, y = dataset.X[rows], dataset.y[rows]
+            probe.last = None
+            decisions = policy.decide(X)
+            quarter = quarters[4 * t // steps]
+            quarter["n"].append(policy._buffer.n)
+            if probe.last is not None:
+                pseudo = decisions.pseudo_labelled
+                quarter["draws"].append(probe.last)
+                quarter["label"].append(y[pseudo])
+                quarter["accept"].append(decisions.accept[pseudo])
+            policy.learn(X[decisions.accept], y[decisions.accept])
+    lines = []
+    for k, quarter in enumerate(quarters):
+        draws, y, a = (
+            np.concatenate(quarter[key]) if quarter[key] else np.empty(0)
+            for key in ("draws", "label", "accept")
+        )
+        drawn = draws > 0
+        cells = [
+            f"{_share(a, mask & (y == 1))} / {_share(a, mask & (y == 0))}"
+            for mask in (drawn, ~drawn)
+        ]
+        lines.append(
+            f"| {spec} | {k + 1} | {np.mean(quarter['n']):.0f} | {len(draws)} "
+            f"| {_share(draws, draws >= 0)} | {_share(drawn, draws >= 0)} "
+            f"| {cells[0]} | {cells[1]} |"
+        )
+    return lines
 
 
 def _share(values: np.ndarray, mask: np.ndarray) -> str:
@@ -204,8 +319,23 @@ def main() -> None:
         action="store_true",
         help="also the clone's decisions off the pseudo set that differ from the base model's",
     )
+    parser.add_argument(
+        "--exposure",
+        action="store_true",
+        help="only how often the clone's minibatches drew each pseudo row, by quarter of the run",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.exposure:
+        print(f"{args.dataset}, T = {args.steps}, seed {args.seed}: the clone's pseudo rows")
+        print(
+            "| policy | quarter | labelled rows (mean) | pseudo points | draws per point "
+            "| drawn at least once | accepted y=1 / y=0, drawn | accepted y=1 / y=0, never drawn |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for spec in args.policies.split(","):
+            print("\n".join(exposure(spec, args.dataset, args.steps, args.seed)), flush=True)
+        return
     print(f"{args.dataset}, T = {args.steps}, seed {args.seed}: pseudo-labelled applicants")
     if args.null_clone:
         print(
