@@ -106,8 +106,9 @@ grid: $(DEV)
 grid-incumbent: $(DEV)
 	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(GRID_POLICIES) $(INCUMBENT_ARGS) \
 		--out runs/grid-incumbent
-# the incumbent served one segment only (README, "The lender's scenario"); plot_paper left out:
-# its 800-step clone would take most of the time, and it loses in the other two scenarios
+# the incumbent served one segment only (README, "The lender's scenario"); egreedy,
+# neural_linucb, vw_epsilon and plot_paper left out: they lose in both other scenarios, and
+# plot_paper's 800-step clone would take most of the time
 SEGMENT_POLICIES ?= greedy,greedy:optimizer=adamw:weight_decay=0.1,neuralucb:nu=4,neuralucb:nu=0.1:optimizer=adamw:weight_decay=0.1,vw_squarecb,plot
 grid-segment: $(DEV)
 	$(PY) -m simulator experiment $(GRID_ARGS) --policies $(SEGMENT_POLICIES) $(INCUMBENT_ARGS) \

@@ -101,26 +101,39 @@ class Exposure:
 
     Examples
     --------
+    With 40 labelled rows, 100 clone steps of 32 draws reach every pseudo row; with 20,000 the
+    pseudo rows (staged after the labelled ones) are drawn about 3,200 / 20,000 times each:
+
     >>> from simulator.datasets import load_dataset
     >>> data = load_dataset("xor", seed=0)
-    >>> policy = make_policy("plot", 2, seed=0, epsilon=1.0, margin=None)
-    >>> policy.learn(data.X[:40], data.y[:40])
-    >>> with Exposure(policy) as probe:
-    ...     decisions = policy.decide(data.X[40:72])
-    >>> bool(len(probe.last) == decisions.pseudo_labelled.sum() > 0)
+    >>> few = make_policy("plot", 2, seed=0, epsilon=1.0, margin=None)
+    >>> few.learn(data.X[:40], data.y[:40])
+    >>> with Exposure(few) as probe:
+    ...     decisions = few.decide(data.X[40:72])
+    >>> k = int(decisions.pseudo_labelled.sum())
+    >>> k > 0 and probe.pseudo_rows.tolist() == list(range(40, 40 + k))
     True
-    >>> # 100 clone steps of 32 rows over 40 labelled rows and the pseudo rows: every one drawn
     >>> bool((probe.last > 0).all()) and int(probe.last.sum()) <= 100 * 32
     True
-    >>> trainer._minibatch_indices is _MINIBATCH_INDICES
+    >>> many = make_policy("plot", 2, seed=0, epsilon=1.0, margin=None)
+    >>> many.learn(np.tile(data.X, (5, 1)), np.tile(data.y, 5))  # the 4,000 rows five times
+    >>> with Exposure(many) as probe:
+    ...     decisions = many.decide(data.X[40:72])
+    >>> k = int(decisions.pseudo_labelled.sum())
+    >>> k > 0 and probe.pseudo_rows.tolist() == list(range(20_000, 20_000 + k))
     True
+    >>> bool(0.05 < probe.last.mean() < 0.5)  # about 3,200 / 20,000
+    True
+    >>> # both wrappers are gone once the block is left
+    >>> "_optimistic_clone" in vars(many), trainer._minibatch_indices is _MINIBATCH_INDICES
+    (False, True)
     """
 
     def __init__(self, policy: PLOT) -> None:
         self.policy = policy
         self.last: np.ndarray | None = None
+        self.pseudo_rows = np.empty(0, np.int64)  # the latest clone's staged pseudo rows
         self._pseudo = 0
-        self._rows = np.empty(0, np.int64)
         self._drawn: list[np.ndarray] = []
 
     def __enter__(self) -> Exposure:
@@ -128,18 +141,19 @@ class Exposure:
 
         def clone(pseudo_X: torch.Tensor) -> MLP:
             self._pseudo, self._drawn = len(pseudo_X), []
+            self.pseudo_rows = np.full(len(pseudo_X), -1)  # a fit that draws nothing: no row
             try:
                 model = original_clone(pseudo_X)
             finally:
                 self._pseudo = 0
             drawn = np.concatenate(self._drawn) if self._drawn else np.empty(0, np.int64)
-            self.last = (drawn[:, None] == self._rows[None, :]).sum(0)
+            self.last = (drawn[:, None] == self.pseudo_rows[None, :]).sum(0)
             return model
 
         def draws(rows: np.ndarray, *args: Any) -> Any:
             for idx in _MINIBATCH_INDICES(rows, *args):
                 if self._pseudo:  # a clone's fit: its last rows are the staged pseudo rows
-                    self._rows = np.asarray(rows)[-self._pseudo :]
+                    self.pseudo_rows = np.asarray(rows)[-self._pseudo :]
                     self._drawn.append(idx.numpy().ravel())
                 yield idx
 

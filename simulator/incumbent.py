@@ -25,7 +25,10 @@ tuned to favour a policy):
 5. **Cut-off**: of the N history applicants (``--history``), the ``round(F N)`` with the highest
    scores are accepted (``--incumbent-accept F``; ties broken by position). The lowest accepted
    score is the incumbent's threshold: on later batches it would accept an applicant iff its
-   score is at least that threshold.
+   score is at least that threshold. Where many applicants tie at the threshold (one-hot
+   columns give few distinct scores; a sample of one class gives a constant scorecard), the
+   rule lends to more of the later applicants than F: the history keeps exactly F, the rule
+   all ties (the records' ``incumbent_*`` fields count the rule).
 
 **A segment incumbent** (``--incumbent-segment``) is a harder test: a lender whose old rule
 served one segment of the population only (one region, one age band, one product), so that its
@@ -35,7 +38,9 @@ book holds no outcome at all from the rest. It is the scorecard above, built on 
    the applicants with ``x_j <= m_j``. The column is drawn uniformly among those whose segment
    holds between 25% and 75% of the pool (``SEGMENT_SHARE``), so that both sides are
    substantial (for a 0/1 column whose median is 0, the segment is the applicants without that
-   attribute). A book with no such column is refused.
+   attribute). A book with no such column is refused. With ``--order file`` the pool is the
+   history's rows, the lender's past: the later applicants may split quite differently (on
+   Bank, in time order, a macro-economic column can be nearly constant over the first rows).
 7. The scorecard's sample (step 2) is drawn from the segment's rows of the pool, and it lends to
    the top ``round(F N_s)`` of the ``N_s`` history applicants inside the segment (the same N
    applicants as without a segment), to nobody outside it; on later batches it lends to an
@@ -278,13 +283,15 @@ def build_history(
     )
     n_accept = math.floor(accept_fraction * len(eligible) + 0.5)
     if n_accept < 1:
+        among = "history applicants" if served is None else "history applicants in its segment"
         raise ValueError(
-            f"the incumbent accepts round({accept_fraction} x {len(eligible)}) = 0 loans: "
-            "raise --history or --incumbent-accept"
+            f"the incumbent accepts round({accept_fraction} x {len(eligible)} {among}) = 0 "
+            "loans: raise --history or --incumbent-accept"
         )
     scorecard = Incumbent(features, mean, std, weights, bias, threshold=-np.inf)
     scores = scorecard.score(dataset.X[rows[eligible]])
-    top = np.sort(eligible[np.argsort(-scores, kind="stable")[:n_accept]])
-    threshold = float(scores[np.isin(eligible, top)].min())
+    best = np.argsort(-scores, kind="stable")[:n_accept]
+    top = np.sort(eligible[best])
+    threshold = float(scores[best].min())
     incumbent = Incumbent(features, mean, std, weights, bias, threshold, served)
     return History(incumbent, rows, rows[top])

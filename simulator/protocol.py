@@ -25,7 +25,7 @@ from simulator.baseline import Baseline
 from simulator.clients import PolicyClient
 from simulator.datasets import Dataset
 from simulator.delays import DelayQueue
-from simulator.incumbent import History, build_history
+from simulator.incumbent import History, Segment, build_history
 
 HISTORY_CHUNK = 5000  # loans per history import: the same grouping in process and over HTTP
 STARTS = ("cold", "incumbent")
@@ -215,22 +215,13 @@ def run_episode(
         "incumbent_reward": incumbent_reward,
         "incumbent_accept_rate": float(incumbent_seen[1] / max(n_decided, 1)),
         "incumbent_segment": episode.incumbent_segment,
-        # with a segment incumbent: its column, and how the policy fared outside the segment
-        "segment_column": None if incumbent.segment is None else incumbent.segment.column,
-        "outside_segment_share": _share(outside_seen.sum(), n_decided, incumbent.segment),
-        "outside_segment_accept_rate_pos": _share(
-            outside_accepted[1], outside_seen[1], incumbent.segment
-        ),
-        "outside_segment_accept_rate_neg": _share(
-            outside_accepted[0], outside_seen[0], incumbent.segment
-        ),
-        "outside_segment_reward": None if incumbent.segment is None else outside_reward,
-        # what was there to find: the full-data baseline's acceptance outside, by label
-        "outside_segment_baseline_accept_rate_pos": _share(
-            outside_baseline[1], outside_seen[1], incumbent.segment
-        ),
-        "outside_segment_baseline_accept_rate_neg": _share(
-            outside_baseline[0], outside_seen[0], incumbent.segment
+        **_outside_segment(
+            incumbent.segment,
+            n_decided,
+            outside_seen,
+            outside_accepted,
+            outside_baseline,
+            outside_reward,
         ),
         "wall_s": time.perf_counter() - started,
         "regret_curve": regret_curve,
@@ -238,6 +229,33 @@ def run_episode(
     }
 
 
-def _share(part: int, whole: int, segment: object) -> float | None:
-    """``part / whole`` of a segment incumbent's record; None without a segment or a whole."""
-    return float(part / whole) if segment is not None and whole else None
+def _outside_segment(
+    segment: Segment | None,
+    n_decided: int,
+    seen: np.ndarray,
+    accepted: np.ndarray,
+    baseline_accepted: np.ndarray,
+    reward: float,
+) -> dict[str, Any]:
+    """A record's fields on the applicants outside a segment incumbent's segment (counts by
+    label, ``[y=0, y=1]``): its column, their share of the applicants, the policy's acceptance
+    and reward there, and the full-data baseline's acceptance there (what there was to find).
+    All None without a segment."""
+    names = ["segment_column", "outside_segment_share", "outside_segment_reward"]
+    for who in ("", "baseline_"):
+        names += [f"outside_segment_{who}accept_rate_pos", f"outside_segment_{who}accept_rate_neg"]
+    if segment is None:
+        return dict.fromkeys(names)
+
+    def rate(part: int, whole: int) -> float | None:
+        return float(part / whole) if whole else None
+
+    return {
+        "segment_column": segment.column,
+        "outside_segment_share": rate(seen.sum(), n_decided),
+        "outside_segment_reward": reward,
+        "outside_segment_accept_rate_pos": rate(accepted[1], seen[1]),
+        "outside_segment_accept_rate_neg": rate(accepted[0], seen[0]),
+        "outside_segment_baseline_accept_rate_pos": rate(baseline_accepted[1], seen[1]),
+        "outside_segment_baseline_accept_rate_neg": rate(baseline_accepted[0], seen[0]),
+    }

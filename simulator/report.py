@@ -214,7 +214,7 @@ def segment_table(records: list[dict[str, Any]]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (dataset, policy), runs in group_runs(records).items():
-        if not runs[0].get("incumbent_segment"):
+        if any(r.get("segment_column") is None for r in runs):  # not a segment incumbent's
             continue
         columns = ",".join(str(c) for c in sorted({r["segment_column"] for r in runs}))
         lines.append(

@@ -130,6 +130,8 @@ def plan(args: Args) -> list[Run]:
     from the cache)."""
     if args.start not in STARTS:
         raise ValueError(f"--start must be one of {STARTS}, got {args.start!r}")
+    if args.incumbent_segment and args.start != "incumbent":
+        raise ValueError("--incumbent-segment builds the history of --start incumbent only")
     global_params = parse_assignments(args.params)
     policies = [(spec, *parse_policy(spec, global_params)) for spec in args.policies.split(",")]
     check_global_params(global_params, [algorithm for _, algorithm, _ in policies])

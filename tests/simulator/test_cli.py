@@ -189,6 +189,11 @@ def test_plot_sim_replay_and_plot_sim_alone_both_run(tmp_path):
     assert bare["exploratory_accepts"] >= 8  # the cold start lends to its first batch whole
 
 
+def test_a_segment_without_an_incumbent_start_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="--incumbent-segment builds the history of --start"):
+        experiment.main(["--dataset", "xor", "--incumbent-segment", "--out", str(tmp_path)])
+
+
 def test_both_commands_start_from_a_segment_incumbent_alike(tmp_path):
     """--incumbent-segment reaches the history of both runners: the replay over HTTP imports
     the same segment-only book as the in-process run, decides alike, and both summaries report

@@ -115,9 +115,7 @@ def test_a_segment_incumbent_lends_inside_its_segment_only(synthetic):
     assert len(history.accepted) == math.floor(0.3 * inside.sum() + 0.5)
     assert segment.contains(synthetic.X[history.accepted]).all()
     scores = history.incumbent.score(synthetic.X[history.rows])
-    granted = np.isin(np.arange(1000), np.flatnonzero(inside)) & np.isin(
-        history.rows, history.accepted
-    )
+    granted = inside & np.isin(history.rows, history.accepted)
     assert scores[granted].min() == history.incumbent.threshold
     assert scores[granted].min() >= scores[inside & ~granted].max()
     # later: nobody outside the segment, however high the score
@@ -150,10 +148,20 @@ def test_a_book_without_a_segment_is_refused(synthetic):
         with pytest.raises(ValueError, match="--incumbent-segment"):
             build_history(book, 0, 50, 0.3, segment=True)
     one = skewed.copy()
-    one[:40, 2] = -1.0  # column c: 40% below its median of 0, so at most the median: 100%...
-    one[40:70, 2] = 1.0  # ...unless 30% lie above it: then 70% at most the median
+    one[75:, 2] = 1.0  # column c: 0 for 75% of the rows, its median: a segment of 75%, the bound
     book = Dataset("book", one, synthetic.y[:100], names)
-    assert build_history(book, 0, 50, 0.3, segment=True).incumbent.segment.column == 2  # type: ignore[union-attr]
+    segment = build_history(book, 0, 50, 0.3, segment=True).incumbent.segment
+    assert segment is not None and (segment.column, segment.cut) == (2, 0.0)
+
+
+def test_in_file_order_the_segment_is_cut_on_the_history_rows(synthetic):
+    """The pool is the file's first N rows, the lender's past: their median, not the book's."""
+    history = build_history(synthetic, 0, 400, 0.3, order="file", segment=True)
+    segment = history.incumbent.segment
+    assert segment is not None
+    column = synthetic.X[:, segment.column]
+    assert segment.cut == float(np.median(column[:400])) != float(np.median(column))
+    assert history.accepted.max() < 400 and segment.contains(synthetic.X[history.accepted]).all()
 
 
 @pytest.mark.parametrize(

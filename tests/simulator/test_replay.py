@@ -88,19 +88,22 @@ def test_http_replay_matches_with_an_incumbent_start(algorithm, segment, http):
     segment incumbent's book too."""
     dataset = load_dataset("xor", seed=0)
     baseline = fit_baseline(dataset, steps=300)
+    seed = 4 if segment else 2  # seed 4's segment book holds both labels (41 of 76 repaid)
     episode = Episode(
-        steps=12, batch=16, seed=2, start="incumbent", history=500, incumbent_segment=segment
+        steps=12, batch=16, seed=seed, start="incumbent", history=500, incumbent_segment=segment
     )
-    params = {"seed": 2, **PARAMS["plot"]} if algorithm == "plot" else {"seed": 2, "steps": 20}
+    params = (
+        {"seed": seed, **PARAMS["plot"]} if algorithm == "plot" else {"seed": seed, "steps": 20}
+    )
     _, remote, local_record, remote_record = play_both(
         http, algorithm, params, dataset, baseline, episode
     )
     keys = ["regret_curve", "reward", "accept_rate_incumbent_rejects", "incumbent_reward"]
     for key in [*keys, "outside_segment_reward", "outside_segment_accept_rate_pos"]:
         assert local_record[key] == remote_record[key], key
-    if not segment:  # no accept-all first batch: the first decide already used a trained model
-        assert not remote.decisions[0].accept.all()
-        assert 0 < remote.decisions[0].p_base.min() < 0.5 < remote.decisions[0].p_base.max()
+    # no accept-all first batch: the first decide already used a trained model
+    assert not remote.decisions[0].accept.all()
+    assert 0 < remote.decisions[0].p_base.min() < 0.5 < remote.decisions[0].p_base.max()
     stats = http.get(f"/v1/policies/{remote.client.name}").json()["stats"]
     book = len(episode_history(dataset, episode).accepted)
     assert stats["history"] == remote_record["history_loans"] == book

@@ -167,14 +167,17 @@ def test_a_schema_replay_decides_as_the_vector_replay(server, cache, tmp_path, s
     assert sum(g["decisions"] for g in monitored["groups"]["race"]) == 12 * 32
 
 
-def test_shadow_replay_lends_as_the_incumbent(server, cache, tmp_path, batches):
+@pytest.mark.parametrize("segment", [False, True])
+def test_shadow_replay_lends_as_the_incumbent(server, cache, tmp_path, batches, segment):
+    """The loans are the incumbent's; a segment incumbent's too, and then none outside it."""
     steps, history = 15, 300
     words = flags(server, cache, tmp_path / "out", "--dataset", "synthetic", "--policy", "plot")
     words += ["--steps", str(steps), "--param", "steps=20", "--param", "clone_steps=40"]
     words += ["--shadow", "incumbent", "--start", "incumbent", "--history", str(history)]
-    (record,) = replay.main(words)
+    (record,) = replay.main([*words, "--incumbent-segment"] if segment else words)
     dataset = load_dataset("synthetic")
-    incumbent = build_history(dataset, 0, history, 0.3).incumbent
+    book = build_history(dataset, 0, history, 0.3, segment=segment)
+    incumbent = book.incumbent
     records = audit(server, batches)
     policy_accepts, reward = [], 0.0
     for b, batch in zip(batches, records, strict=True):
@@ -194,7 +197,8 @@ def test_shadow_replay_lends_as_the_incumbent(server, cache, tmp_path, batches):
     assert record["shadow_policy_reward"] == pytest.approx(reward)
     assert record["reward"] == record["incumbent_reward"]  # the loans made are the incumbent's
     policy = httpx.get(f"{server}/v1/policies/{record['server_policy']}").json()
-    assert policy["mode"] == "shadow" and policy["stats"]["history"] == 90
+    assert policy["mode"] == "shadow" and policy["stats"]["history"] == len(book.accepted)
+    assert len(book.accepted) == 90 if not segment else 0 < len(book.accepted) < 90
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert f"| {steps * 32} | {shadow['agreement']:.3f} |" in summary
 
