@@ -262,7 +262,9 @@ def build_history(
     n, d = dataset.X.shape
     pool = history_pool(dataset, order, n_history)
     candidates = np.arange(n) if pool is None else pool
-    served = choose_segment(dataset.X[candidates], seed) if segment else None
+    served = None
+    if segment:  # the pool's rows, not a copy of the whole data set when the pool is all of it
+        served = choose_segment(dataset.X if pool is None else dataset.X[pool], seed)
 
     rng = np.random.default_rng((seed, 2))
     features = np.sort(rng.choice(d, size=max(1, math.ceil(FEATURE_FRACTION * d)), replace=False))

@@ -137,7 +137,8 @@ def run_episode(
             due_rows = np.array(due_at)
             client.feedback(list(due_ids), dataset.X[due_rows], dataset.y[due_rows])
 
-        ids, decisions = client.decide(dataset.X[rows])
+        X = dataset.X[rows]
+        ids, decisions = client.decide(X)
         a = decisions.accept.astype(float)
         # r_policy = a (2y - 1); r_baseline = a* (2y - 1); regret = sum r_baseline - r_policy
         r_policy = a * y_reward[rows]
@@ -153,12 +154,12 @@ def run_episode(
         labels = dataset.y[rows]
         np.add.at(pseudo_seen, labels[decisions.pseudo_labelled], 1)
         np.add.at(pseudo_accepted, labels[decisions.pseudo_labelled & decisions.accept], 1)
-        incumbent_lends = incumbent.accepts(dataset.X[rows])
+        incumbent_lends = incumbent.accepts(X)
         np.add.at(incumbent_seen, incumbent_lends.astype(int), 1)
         np.add.at(incumbent_agreed, incumbent_lends[decisions.accept].astype(int), 1)
         incumbent_reward += float((incumbent_lends * y_reward[rows]).sum())
         if incumbent.segment is not None:
-            outside = ~incumbent.segment.contains(dataset.X[rows])
+            outside = ~incumbent.segment.contains(X)
             np.add.at(outside_seen, labels[outside], 1)
             np.add.at(outside_accepted, labels[outside & decisions.accept], 1)
             np.add.at(outside_baseline, labels[outside & baseline.accept[rows]], 1)
@@ -241,19 +242,14 @@ def _outside_segment(
     label, ``[y=0, y=1]``): its column, their share of the applicants, the policy's acceptance
     and reward there, and the full-data baseline's acceptance there (what there was to find).
     All None without a segment."""
-    names = ["segment_column", "outside_segment_share", "outside_segment_reward"]
-    for who in ("", "baseline_"):
-        names += [f"outside_segment_{who}accept_rate_pos", f"outside_segment_{who}accept_rate_neg"]
-    if segment is None:
-        return dict.fromkeys(names)
 
     def rate(part: int, whole: int) -> float | None:
-        return float(part / whole) if whole else None
+        return float(part / whole) if segment is not None and whole else None
 
     return {
-        "segment_column": segment.column,
+        "segment_column": None if segment is None else segment.column,
         "outside_segment_share": rate(seen.sum(), n_decided),
-        "outside_segment_reward": reward,
+        "outside_segment_reward": None if segment is None else reward,
         "outside_segment_accept_rate_pos": rate(accepted[1], seen[1]),
         "outside_segment_accept_rate_neg": rate(accepted[0], seen[0]),
         "outside_segment_baseline_accept_rate_pos": rate(baseline_accepted[1], seen[1]),

@@ -97,8 +97,8 @@ class PLOT(Policy):
     bootstrap_prior
         ``beta`` of ``coin="bootstrap"`` (3, the value round 17 chose on the XOR trap): the
         scale of the members' prior functions, random networks drawn as the base network is
-        initialised; 0: none. (Not ``prior``,
-        which is a Gaussian prior on the weights of every fit.)
+        initialised; 0: none. (Not ``prior``, which is a Gaussian prior on the weights of
+        every fit.)
     gamma
         ``gamma`` of ``coin="gap"`` (10, VW's ``--gamma_scale`` default, as ``vw_squarecb``).
     weight
