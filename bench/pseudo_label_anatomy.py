@@ -124,6 +124,11 @@ class Exposure:
     True
     >>> bool(0.05 < probe.last.mean() < 0.5)  # about 3,200 / 20,000
     True
+    >>> many.pseudo_draws = 3  # each pseudo row pinned to 3 slots, however many rows
+    >>> with Exposure(many) as probe:
+    ...     decisions = many.decide(data.X[72:104])
+    >>> int(decisions.pseudo_labelled.sum()) > 0 and set(probe.last.tolist()) == {3}
+    True
     >>> # both wrappers are gone once the block is left
     >>> "_optimistic_clone" in vars(many), trainer._minibatch_indices is _MINIBATCH_INDICES
     (False, True)
@@ -150,15 +155,17 @@ class Exposure:
             self.last = (drawn[:, None] == self.pseudo_rows[None, :]).sum(0)
             return model
 
-        def draws(rows: np.ndarray, *args: Any) -> Any:
-            for idx in _MINIBATCH_INDICES(rows, *args):
-                if self._pseudo:  # a clone's fit: its last rows are the staged pseudo rows
-                    self.pseudo_rows = np.asarray(rows)[-self._pseudo :]
+        def draws(rows: np.ndarray, *args: Any, **pins: Any) -> Any:
+            for idx in _MINIBATCH_INDICES(rows, *args, **pins):
+                if self._pseudo:  # a clone's fit: the staged pseudo rows are pinned, or last
+                    pinned = pins.get("pinned")
+                    staged = np.asarray(rows)[-self._pseudo :] if pinned is None else pinned
+                    self.pseudo_rows = np.asarray(staged)
                     self._drawn.append(idx.numpy().ravel())
                 yield idx
 
         self.policy._optimistic_clone = clone  # type: ignore[method-assign]
-        trainer._minibatch_indices = draws  # type: ignore[assignment]
+        trainer._minibatch_indices = draws
         return self
 
     def __exit__(self, *exc: object) -> None:

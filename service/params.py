@@ -82,6 +82,7 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "batch_size": Interval(1, 4096),
     "steps": Interval(0, 100_000),
     "clone_steps": Interval(0, 100_000),
+    "pseudo_draws": Interval(1, 100_000),
     "horizon": Interval(0, 1_000_000_000),
     "seed": Interval(0, 2**63 - 1),
     "lr": Interval(0, 1, open_low=True),

@@ -108,6 +108,17 @@ class PLOT(Policy):
         how JSON, which has no infinity, spells it.
     clone_steps
         Adam steps of the clone per batch (100); None means 8x ``steps`` (the authors' budget).
+    pseudo_draws
+        None (the default): the clone's minibatches draw uniformly from ``D_t(R)`` and the
+        pseudo points together, so over ``clone_steps`` steps of ``batch_size`` rows each
+        pseudo point is drawn about ``clone_steps batch_size / n`` times: the optimism fades
+        as ``1 / n`` (docs/RESULTS.md, round 18). A number ``D``: each pseudo point fills
+        exactly ``D`` of the clone's minibatch slots, drawn uniformly without replacement, and
+        the other slots draw from ``D_t(R)`` alone, so the optimism's strength no longer
+        depends on how many loans the book has labelled (``D = 3`` is the uniform draw's at
+        about 1,000 labels). Off by default: in round 19's probe (docs/RESULTS.md) ``D = 1``
+        earned more on Bank and MNIST and less on Adult, and left PLOT in the XOR trap on every
+        seed (a pseudo point drawn once cannot lift an unseen cluster).
     margin
         ``kappa`` (4): only base rejects with logit ``>= -kappa`` (on the screen's logits if
         there is one: probability of repayment ``>= sigmoid(-4) = 1.8%``, on Laplace's rule
@@ -311,6 +322,7 @@ class PLOT(Policy):
         weight: float = 1.0,
         radius: float | None = None,
         clone_steps: int | None = 100,
+        pseudo_draws: int | None = None,
         decide_with: str = "clone",
         margin: float | None = 4.0,
         screen_weight_decay: float | None = 1e-4,
@@ -368,6 +380,11 @@ class PLOT(Policy):
             raise ValueError(f"nu must be a positive finite number or None, got {nu}")
         if not (0 <= prior < math.inf):
             raise ValueError(f"prior must be finite and >= 0, got {prior}")
+        if pseudo_draws is not None and (
+            isinstance(pseudo_draws, bool)
+            or not (isinstance(pseudo_draws, int) and pseudo_draws >= 1)
+        ):
+            raise ValueError(f"pseudo_draws must be an integer >= 1 or None, got {pseudo_draws!r}")
         if not 0 <= epsilon <= 1:
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
         if weight <= 0 or (radius is not None and radius <= 0):
@@ -418,6 +435,7 @@ class PLOT(Policy):
         self.weight = weight
         self.radius = radius
         self.clone_steps = clone_steps
+        self.pseudo_draws = pseudo_draws
         self.decide_with = decide_with
         self.margin = margin
         self.screen_weight_decay = screen_weight_decay
@@ -722,17 +740,22 @@ class PLOT(Policy):
         weighted = self.weight_schedule == "theorem" or self.weight != 1.0
         steps = 8 * self.steps if self.clone_steps is None else self.clone_steps
         with self._buffer.staged(pseudo_X, 1.0, weights) as pseudo_rows:
+            # pseudo_draws: the pseudo rows take a fixed number of slots (an empty D_t(R) has
+            # no rows to draw the other slots from: then uniform over the pseudo rows)
+            pinned = self.pseudo_draws is not None and len(focus_rows) > 0
             self._clone_trainer.fit(
                 clone,
                 self._buffer.X,
                 self._buffer.y,
-                np.concatenate([focus_rows, pseudo_rows]),
+                focus_rows if pinned else np.concatenate([focus_rows, pseudo_rows]),
                 steps,
                 self._rng,
                 weight=self._buffer.weight if weighted else None,
                 # the proximal pull toward the base weights the clone was copied from
                 anchor=None if self.clone_anchor is None else self._model.theta,
                 anchor_weight=self.clone_anchor or 0.0,
+                pinned=pseudo_rows if pinned else None,
+                pinned_draws=self.pseudo_draws or 0,
             )
         return clone
 

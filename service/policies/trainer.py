@@ -139,6 +139,8 @@ class Trainer:
         anchor: torch.Tensor | None = None,
         anchor_weight: float = 0.0,
         offset: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        pinned: np.ndarray | None = None,
+        pinned_draws: int = 0,
     ) -> None:
         """Run ``steps`` Adam steps on minibatches drawn uniformly with replacement.
 
@@ -170,6 +172,12 @@ class Trainer:
             always of ``batch_size`` rows, so a row's offset does not depend on which rows
             were learnt with it (a cache filled as rows arrive would round differently after a
             restart that puts them back at once).
+        pinned, pinned_draws
+            Rows drawn exactly ``pinned_draws`` times each over the call, whatever ``len(rows)``,
+            in minibatch slots drawn uniformly without replacement (the other slots draw from
+            ``rows`` as without them; at most every slot is pinned). None or 0: none, and the
+            generator's stream is as without the arguments. PLOT's ``pseudo_draws``: its pseudo
+            rows, which a uniform draw reaches about ``steps batch_size / len(rows)`` times.
         """
         if steps <= 0:
             return
@@ -207,7 +215,8 @@ class Trainer:
             torch.empty(m),
         )
 
-        for step, idx in enumerate(_minibatch_indices(rows, steps, m, rng)):
+        draws = _minibatch_indices(rows, steps, m, rng, pinned=pinned, pinned_draws=pinned_draws)
+        for step, idx in enumerate(draws):
             torch.index_select(X, 0, idx, out=xb)
             torch.index_select(y, 0, idx, out=yb)
             # forward: pre = X W1 + b1, H = relu(pre), f = H w2 + b2
@@ -261,11 +270,26 @@ class Trainer:
 
 
 def _minibatch_indices(
-    rows: np.ndarray, steps: int, batch_size: int, rng: np.random.Generator
+    rows: np.ndarray,
+    steps: int,
+    batch_size: int,
+    rng: np.random.Generator,
+    pinned: np.ndarray | None = None,
+    pinned_draws: int = 0,
 ) -> Iterator[torch.Tensor]:
     """Each step's row indices, drawn a chunk of steps at a time: one generator call per chunk
-    (the same stream as one call for all steps) and bounded memory for any step count."""
+    (the same stream as one call for all steps) and bounded memory for any step count. With
+    ``pinned``, each of those rows then takes ``pinned_draws`` of the flat slots ``step x
+    batch_size + i``, drawn first, in one permutation of all the slots (see ``Trainer.fit``)."""
     rows = np.asarray(rows, dtype=np.int64)
+    slots, fill = np.empty(0, np.int64), np.empty(0, np.int64)
+    if pinned is not None and len(pinned) and pinned_draws > 0:
+        fill = np.tile(np.asarray(pinned, dtype=np.int64), pinned_draws)[: steps * batch_size]
+        slots = rng.permutation(steps * batch_size)[: len(fill)]
     for start in range(0, steps, _DRAW_CHUNK):
         size = (min(_DRAW_CHUNK, steps - start), batch_size)
-        yield from torch.from_numpy(rows[rng.integers(0, len(rows), size=size)])
+        idx = rows[rng.integers(0, len(rows), size=size)]
+        chunk = slots - start * batch_size
+        inside = (chunk >= 0) & (chunk < idx.size)
+        idx.reshape(-1)[chunk[inside]] = fill[inside]
+        yield from torch.from_numpy(idx)

@@ -14,7 +14,7 @@ from policy_helpers import SMALL
 
 from service.policies import PLOT, make_policy
 from service.policies.network import MLP
-from service.policies.trainer import OPTIMIZERS, Trainer
+from service.policies.trainer import OPTIMIZERS, Trainer, _minibatch_indices
 
 
 def _labelled_plot(**params) -> tuple[PLOT, torch.Tensor]:
@@ -853,3 +853,59 @@ def test_bootstrap_members_survive_a_checkpoint():
 def test_bootstrap_coin_refuses_what_it_cannot_mean(params):
     with pytest.raises(ValueError):
         PLOT(2, **params)
+
+
+# -- round 19: the optimism's lifetime set on purpose (pseudo_draws) ---------------------------
+
+
+def test_pinned_rows_fill_exactly_their_draws_and_the_rest_draw_from_the_rows():
+    """``pinned`` rows take exactly ``pinned_draws`` slots each, spread over the steps; every
+    other slot is one of ``rows``; past the slots there are, every slot is pinned; without
+    them the stream is the plain one."""
+    rows, pinned = np.arange(50), np.array([100, 101, 102])
+
+    def draws(**pin) -> np.ndarray:
+        batches = _minibatch_indices(rows, 40, 8, np.random.default_rng(4), **pin)
+        return torch.stack(list(batches)).numpy()
+
+    drawn = draws(pinned=pinned, pinned_draws=5)
+    assert drawn.shape == (40, 8)
+    assert [int((drawn == row).sum()) for row in pinned] == [5, 5, 5]
+    assert bool((drawn[drawn < 100] < 50).all()) and int((drawn < 50).sum()) == 320 - 15
+    pinned_steps = np.nonzero(drawn >= 100)[0]  # spread over the steps, not the first slots
+    assert pinned_steps.min() < 10 and pinned_steps.max() >= 30
+    assert set(draws(pinned=pinned, pinned_draws=10**6).ravel()) == set(pinned.tolist())
+    plain = draws()
+    assert np.array_equal(draws(pinned=None, pinned_draws=5), plain)
+    assert np.array_equal(draws(pinned=pinned, pinned_draws=0), plain)
+
+
+def test_pseudo_draws_pins_the_pseudo_points_and_draws_the_rest_from_the_focus_set():
+    """``pseudo_draws=D``: the clone is the base model trained on minibatches in which each
+    pseudo point fills exactly D slots and the others are drawn from D_t(R) alone, replayed by
+    hand bit for bit; it is not the uniform draw's clone."""
+    policy, pseudo_X = _labelled_plot(radius=1.5, pseudo_draws=4)
+    reference = copy.deepcopy(policy)
+    clone = policy._optimistic_clone(pseudo_X)
+    buffer = reference._buffer
+    rows = reference._focus(pseudo_X)[0]
+    expected = reference._model.clone()
+    reference._trainer.fit(
+        expected,
+        torch.cat([buffer.labelled_X, pseudo_X]),
+        torch.cat([buffer.labelled_y, torch.ones(2)]),
+        rows,
+        reference.clone_steps,
+        reference._rng,
+        pinned=np.array([buffer.n, buffer.n + 1]),
+        pinned_draws=4,
+    )
+    assert torch.equal(clone.theta, expected.theta)
+    uniform, _ = _labelled_plot(radius=1.5)
+    assert not torch.equal(uniform._optimistic_clone(pseudo_X).theta, clone.theta)
+
+
+@pytest.mark.parametrize("draws", [0, -1, 2.5, True])
+def test_pseudo_draws_refuses_what_it_cannot_mean(draws):
+    with pytest.raises(ValueError):
+        PLOT(2, pseudo_draws=draws)
