@@ -74,6 +74,9 @@ class Interval:
 # - bootstrap_members <= 16: each member is another base fit per decide and another network in
 #   the checkpoint; 16 members already give the coin's probability in sixteenths;
 #   bootstrap_prior <= 1000: a scale of float32 logits, as alpha and nu.
+# - pseudo_draws <= 1000: copies of each pseudo row the clone's minibatches hold (memory: one
+#   index per copy, up to max_batch x 1000); a row drawn 1000 times in a fit is memorised, so
+#   more buys nothing;
 # - loss_budget <= 1e6, loss_allowance <= 1e9: a share of the earnings and a sum of rewards,
 #   kept in float64; a budget that large stops nothing once the other loans have earned, and an
 #   allowance that large stops nothing at all, which null already says.
@@ -82,7 +85,7 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "batch_size": Interval(1, 4096),
     "steps": Interval(0, 100_000),
     "clone_steps": Interval(0, 100_000),
-    "pseudo_draws": Interval(1, 100_000),
+    "pseudo_draws": Interval(1, 1000),
     "horizon": Interval(0, 1_000_000_000),
     "seed": Interval(0, 2**63 - 1),
     "lr": Interval(0, 1, open_low=True),

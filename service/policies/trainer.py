@@ -278,18 +278,31 @@ def _minibatch_indices(
     pinned_draws: int = 0,
 ) -> Iterator[torch.Tensor]:
     """Each step's row indices, drawn a chunk of steps at a time: one generator call per chunk
-    (the same stream as one call for all steps) and bounded memory for any step count. With
-    ``pinned``, each of those rows then takes ``pinned_draws`` of the flat slots ``step x
-    batch_size + i``, drawn first, in one permutation of all the slots (see ``Trainer.fit``)."""
+    (the same stream as one call for all steps) and bounded memory for any step count.
+
+    With ``pinned`` (see ``Trainer.fit``), its ``pinned_draws`` copies of each row fill slots
+    drawn uniformly without replacement among all the call's: how many fall in each chunk is
+    drawn first (multivariate hypergeometric, over the copies in random order), then, per
+    chunk, which of its slots (a permutation of the chunk's), so memory stays one chunk's."""
     rows = np.asarray(rows, dtype=np.int64)
-    slots, fill = np.empty(0, np.int64), np.empty(0, np.int64)
+    chunks = [
+        min(_DRAW_CHUNK, steps - start) * batch_size for start in range(0, steps, _DRAW_CHUNK)
+    ]
+    fill, per_chunk = np.empty(0, np.int64), np.zeros(len(chunks), np.int64)
     if pinned is not None and len(pinned) and pinned_draws > 0:
-        fill = np.tile(np.asarray(pinned, dtype=np.int64), pinned_draws)[: steps * batch_size]
-        slots = rng.permutation(steps * batch_size)[: len(fill)]
-    for start in range(0, steps, _DRAW_CHUNK):
+        # no more copies than there are slots: a huge pinned_draws costs no memory
+        copies = min(pinned_draws, -(-sum(chunks) // len(pinned)))
+        fill = np.tile(np.asarray(pinned, dtype=np.int64), copies)[: sum(chunks)]
+        if len(chunks) == 1:
+            per_chunk[0] = len(fill)
+        else:
+            fill = rng.permutation(fill)
+            per_chunk = rng.multivariate_hypergeometric(chunks, len(fill))
+    offsets = np.concatenate([[0], np.cumsum(per_chunk)])
+    for chunk, start in enumerate(range(0, steps, _DRAW_CHUNK)):
+        slots = rng.permutation(chunks[chunk])[: per_chunk[chunk]] if per_chunk[chunk] else None
         size = (min(_DRAW_CHUNK, steps - start), batch_size)
         idx = rows[rng.integers(0, len(rows), size=size)]
-        chunk = slots - start * batch_size
-        inside = (chunk >= 0) & (chunk < idx.size)
-        idx.reshape(-1)[chunk[inside]] = fill[inside]
+        if slots is not None:
+            idx.reshape(-1)[slots] = fill[offsets[chunk] : offsets[chunk + 1]]
         yield from torch.from_numpy(idx)

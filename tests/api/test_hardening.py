@@ -196,7 +196,7 @@ _MODE["prior"] = {"optimizer": "adam"}
 # the L2 ladder tops at weight_decay x 10^(K-2) <= 10: its domain's K = 7 is for a decay of 1e-4
 # (PLOT refuses K = 7 at its default 0.1, a 422 naming l2_candidates: tested above)
 _MODE["l2_candidates"] = {"weight_decay": 1e-4}
-_INTEGER = {"hidden", "batch_size", "steps", "clone_steps", "horizon", "seed"}
+_INTEGER = {"hidden", "batch_size", "steps", "clone_steps", "pseudo_draws", "horizon", "seed"}
 
 
 def test_every_accepted_extreme_value_decides(client):

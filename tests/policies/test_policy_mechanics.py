@@ -877,6 +877,16 @@ def test_pinned_rows_fill_exactly_their_draws_and_the_rest_draw_from_the_rows():
     assert set(draws(pinned=pinned, pinned_draws=10**6).ravel()) == set(pinned.tolist())
     plain = draws()
     assert np.array_equal(draws(pinned=None, pinned_draws=5), plain)
+    # over several chunks of steps (600 steps: 256 + 256 + 88) as exactly, spread over them
+    many = torch.stack(list(_minibatch_indices(rows, 600, 8, np.random.default_rng(5), pinned, 7)))
+    assert [int((many == row).sum()) for row in pinned] == [7, 7, 7]
+    pinned_steps = np.nonzero(many.numpy() >= 100)[0]
+    assert pinned_steps.min() < 256 and pinned_steps.max() >= 512
+    # and which rows land in which chunk is random, not the rows' order
+    forty = np.arange(100, 140)
+    spread = torch.stack(list(_minibatch_indices(rows, 600, 8, np.random.default_rng(6), forty, 1)))
+    early = sorted(int(r) for r in spread[:256].unique() if r >= 100)
+    assert 0 < len(early) < 40 and early != list(range(100, 100 + len(early)))
     assert np.array_equal(draws(pinned=pinned, pinned_draws=0), plain)
 
 
