@@ -285,24 +285,26 @@ def _minibatch_indices(
     drawn first (multivariate hypergeometric, over the copies in random order), then, per
     chunk, which of its slots (a permutation of the chunk's), so memory stays one chunk's."""
     rows = np.asarray(rows, dtype=np.int64)
+    if pinned is None or not len(pinned) or pinned_draws <= 0:
+        for start in range(0, steps, _DRAW_CHUNK):
+            size = (min(_DRAW_CHUNK, steps - start), batch_size)
+            yield from torch.from_numpy(rows[rng.integers(0, len(rows), size=size)])
+        return
     chunks = [
         min(_DRAW_CHUNK, steps - start) * batch_size for start in range(0, steps, _DRAW_CHUNK)
     ]
-    fill, per_chunk = np.empty(0, np.int64), np.zeros(len(chunks), np.int64)
-    if pinned is not None and len(pinned) and pinned_draws > 0:
-        # no more copies than there are slots: a huge pinned_draws costs no memory
-        copies = min(pinned_draws, -(-sum(chunks) // len(pinned)))
-        fill = np.tile(np.asarray(pinned, dtype=np.int64), copies)[: sum(chunks)]
-        if len(chunks) == 1:
-            per_chunk[0] = len(fill)
-        else:
-            fill = rng.permutation(fill)
-            per_chunk = rng.multivariate_hypergeometric(chunks, len(fill))
+    # no more copies than there are slots: a huge pinned_draws costs no memory
+    copies = min(pinned_draws, -(-sum(chunks) // len(pinned)))
+    fill = np.tile(np.asarray(pinned, dtype=np.int64), copies)[: sum(chunks)]
+    if len(chunks) == 1:
+        per_chunk = np.array([len(fill)])
+    else:
+        fill = rng.permutation(fill)
+        per_chunk = rng.multivariate_hypergeometric(chunks, len(fill))
     offsets = np.concatenate([[0], np.cumsum(per_chunk)])
     for chunk, start in enumerate(range(0, steps, _DRAW_CHUNK)):
-        slots = rng.permutation(chunks[chunk])[: per_chunk[chunk]] if per_chunk[chunk] else None
+        slots = rng.permutation(chunks[chunk])[: per_chunk[chunk]]
         size = (min(_DRAW_CHUNK, steps - start), batch_size)
         idx = rows[rng.integers(0, len(rows), size=size)]
-        if slots is not None:
-            idx.reshape(-1)[slots] = fill[offsets[chunk] : offsets[chunk + 1]]
+        idx.reshape(-1)[slots] = fill[offsets[chunk] : offsets[chunk + 1]]
         yield from torch.from_numpy(idx)
