@@ -83,18 +83,20 @@ def run_episode(
     episode: Episode,
     on_batch: Callable[[int], object] | None = None,
     schedule: Iterable[np.ndarray] | None = None,
+    history: History | None = None,
 ) -> dict[str, Any]:
     """Play one episode and return its record (the fields of results.jsonl).
 
     ``schedule`` replaces the protocol's batch draws with given row indices (a scenario such as a
     context shift); ``on_batch(t)`` is called after each batch (progress bars, snapshots). With
     ``episode.start == "incumbent"`` the client first imports the incumbent's loan book
-    (``client.import_history``, in chunks of ``HISTORY_CHUNK`` loans).
+    (``client.import_history``, in chunks of ``HISTORY_CHUNK`` loans). ``history``: the
+    episode's :func:`episode_history`, if the caller built it already (None: built here).
     """
     if episode.start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {episode.start!r}")
     started = time.perf_counter()
-    history = episode_history(dataset, episode)
+    history = episode_history(dataset, episode) if history is None else history
     incumbent = history.incumbent
     first_row = 0
     if episode.start == "incumbent":

@@ -358,7 +358,7 @@ def replay(args: ReplayArgs, url: str) -> Iterator[dict[str, Any]]:
                 params = {"seed": run.seed, **run.params}
                 episode = episode_of(args, run.seed)
                 client: HttpClient
-                schedule = None
+                schedule, history = None, None
                 if controls.active:
                     history = episode_history(dataset, episode)
                     controlled = ControlledClient.start(
@@ -386,6 +386,7 @@ def replay(args: ReplayArgs, url: str) -> Iterator[dict[str, Any]]:
                         episode,
                         on_batch=lambda _: bar.update(),
                         schedule=schedule,
+                        history=history,
                     )
                 extra = controlled.results() if controls.active else {}
                 yield run_record(run, "http", record, server_policy=client.name, **extra)

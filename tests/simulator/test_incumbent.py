@@ -13,7 +13,7 @@ from service.policies import Decisions
 from simulator.baseline import Baseline
 from simulator.datasets import Dataset, load_dataset
 from simulator.incumbent import SEGMENT_SHARE, build_history, fit_logistic
-from simulator.protocol import Episode, batches, run_episode
+from simulator.protocol import Episode, batches, episode_history, run_episode
 
 
 @pytest.fixture(scope="module")
@@ -253,3 +253,24 @@ def test_an_unknown_start_is_refused(synthetic):
     baseline = Baseline(np.ones(len(synthetic.y), bool), 0.5)
     with pytest.raises(ValueError, match="start"):
         run_episode(AcceptClient(), synthetic, baseline, Episode(steps=1, start="warm"))
+
+
+def test_a_history_given_to_the_episode_is_the_one_it_imports_and_reports_against(synthetic):
+    """``run_episode(..., history=...)`` (the replay's controls path, which built it already)
+    plays with that history instead of building its own: the episode's own history gives the
+    same record, another history another import and other incumbent fields."""
+    baseline = Baseline(np.ones(len(synthetic.y), bool), 0.5)
+    episode = Episode(steps=20, batch=16, seed=5, start="incumbent", history=300)
+    built = run_episode(AcceptClient(), synthetic, baseline, episode)
+    given = run_episode(
+        AcceptClient(), synthetic, baseline, episode, history=episode_history(synthetic, episode)
+    )
+    assert {k: v for k, v in given.items() if k != "wall_s"} == {
+        k: v for k, v in built.items() if k != "wall_s"
+    }
+    other = build_history(synthetic, 5, 300, 0.6)
+    client = AcceptClient()
+    record = run_episode(client, synthetic, baseline, episode, history=other)
+    ((X, _),) = client.imports
+    np.testing.assert_array_equal(X, synthetic.X[other.accepted])
+    assert record["history_loans"] == 180 != built["history_loans"]
