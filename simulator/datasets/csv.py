@@ -22,6 +22,16 @@ CSV_SEPARATORS = ",;\t|"
 # byte and is what older spreadsheet exports use.
 CSV_ENCODINGS = ("utf-8-sig", "latin-1")
 SNIFF_BYTES = 64 * 1024
+# Text that means "no value" in a numeric column, besides what pandas already reads as missing
+# ("", "NA", "NaN", "null", ...): UCI's "?" and a spreadsheet's dash.
+CSV_MISSING_TOKENS = ("?", "-")
+# A number as exports decorate it: a currency sign before it, a percent sign after it, and
+# thousands grouped by "," (by "." with a decimal comma, in a ";"-separated file).
+_CURRENCY, _PERCENT = r"^[$€£]\s*", r"\s*%$"
+_GROUPED = {
+    ",": r"^([+-]?\d{1,3}(?:,\d{3})+)(\.\d+)?$",
+    ";": r"^([+-]?\d{1,3}(?:\.\d{3})+)(,\d+)?$",
+}
 
 
 def load_csv(
@@ -37,8 +47,10 @@ def load_csv(
     read as UTF-8, else as Latin-1. Rows: the file's, less those with no ``label`` value (an
     outcome not known is not a default; a warning says how many). Positive class: rows whose
     ``label`` value, as text and stripped, equals ``positive``. Features: every other column
-    not in ``drop``; columns of a numeric dtype are standardised (missing or infinite -> the
-    column mean, i.e. 0), all others are categorical, one-hot in sorted category order
+    not in ``drop``; columns of numbers (of a numeric dtype, or text whose every value is a
+    number as exports decorate it: ``"13.5%"``, ``"$1,200"``, ``"?"`` for missing; see
+    :func:`decorated_numbers`) are standardised (missing or infinite -> the column mean, i.e.
+    0), all others are categorical, one-hot in sorted category order
     (missing -> category ``"missing"``), each keeping ``missing`` and its 32 most frequent
     categories seen twice or more, with one ``(other)`` indicator for the rest. Numerics come
     first.
@@ -70,7 +82,7 @@ def load_csv(
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"CSV file not found: {path} (resolved: {path.resolve()})")
-    table = read_table(path, label)
+    table, separator = read_table(path, label)
     columns = [str(column) for column in table.columns]
     table.columns = columns
 
@@ -91,6 +103,11 @@ def load_csv(
     features = [column for column in columns if column not in left_out]
     if not features:
         raise ValueError(f"{path}: no feature columns left after removing {sorted(left_out)}")
+    for column in features:
+        if not is_numeric_dtype(table[column]):
+            numbers = decorated_numbers(table[column], separator)
+            if numbers is not None:
+                table[column] = numbers
     numeric = [column for column in features if is_numeric_dtype(table[column])]
     categorical = [column for column in features if column not in numeric]
 
@@ -115,8 +132,45 @@ def load_csv(
     return Dataset(name=f"csv:{path}", X=X, y=y, feature_names=feature_names)
 
 
-def read_table(path: Path, label: str) -> pd.DataFrame:
-    """Read ``path`` with its sniffed separator and the first encoding that decodes it.
+def decorated_numbers(column: pd.Series, separator: str) -> pd.Series | None:
+    """The column as numbers if every value is one as a spreadsheet exports it, else None.
+
+    Stripped, a value is missing if pandas did not read one or it is ``"?"`` or ``"-"``; else
+    a leading ``$``, ``€`` or ``£`` and a trailing ``%`` are dropped, and so are thousands
+    separators: ``"1,234.5"`` in a file separated by ``,`` (where such a value is quoted),
+    ``tab`` or ``|``; ``"1.234,5"`` in one separated by ``;``, where a comma is the decimal
+    point (``"12,5"`` is 12.5; the convention of spreadsheets in decimal-comma locales). Why:
+    a column such as an interest rate written ``"13.56%"`` would otherwise be read as text and
+    one-hot encoded, 32 categories kept of its hundreds, and the rate's order lost.
+
+    >>> decorated_numbers(pd.Series(["13.5%", " $1,234.5 ", "?", None]), ",").tolist()
+    [13.5, 1234.5, nan, nan]
+    >>> decorated_numbers(pd.Series(["1.234,5", "12,5"]), ";").tolist()
+    [1234.5, 12.5]
+    >>> decorated_numbers(pd.Series(["36 months", "60 months"]), ",") is None
+    True
+    """
+    text = column.astype("string").str.strip()
+    text = text.mask(text.isin(CSV_MISSING_TOKENS) | (text == ""))
+    text = text.str.replace(_CURRENCY, "", regex=True).str.replace(_PERCENT, "", regex=True)
+    decimal_comma = separator == ";"
+    grouped = _GROUPED[";" if decimal_comma else ","]
+    parts = text.str.extract(grouped)
+    thousands = "." if decimal_comma else ","
+    text = text.where(
+        parts[0].isna(), parts[0].str.replace(thousands, "", regex=False) + parts[1].fillna("")
+    )
+    if decimal_comma:
+        text = text.str.replace(",", ".", regex=False)
+    numbers = pd.to_numeric(text, errors="coerce")
+    if numbers.notna().sum() == 0 or bool((numbers.isna() & text.notna()).any()):
+        return None
+    return numbers.astype(np.float64)
+
+
+def read_table(path: Path, label: str) -> tuple[pd.DataFrame, str]:
+    """Read ``path`` with its sniffed separator and the first encoding that decodes it; the
+    table and the separator.
 
     The label column is read as text, so that "1" stays "1" (not 1.0 in a column with missing
     values). Sniffing once and reading with pandas' C parser keeps a large book fast to load.
@@ -131,7 +185,9 @@ def read_table(path: Path, label: str) -> pd.DataFrame:
                 separator = csv.Sniffer().sniff(sample, delimiters=CSV_SEPARATORS).delimiter
             except csv.Error:  # one column, or a sample the sniffer cannot read: the comma
                 separator = ","
-            return pd.read_csv(path, sep=separator, encoding=encoding, dtype={label: str})
+            return pd.read_csv(
+                path, sep=separator, encoding=encoding, dtype={label: str}
+            ), separator
         except UnicodeDecodeError:  # also where the sample decoded and a later line does not
             continue
     raise AssertionError("unreachable: Latin-1 decodes every byte")

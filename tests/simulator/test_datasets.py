@@ -324,3 +324,36 @@ def test_data_dir_reads_the_environment(monkeypatch: pytest.MonkeyPatch, tmp_pat
         load_dataset("adult")
     monkeypatch.delenv("PLOT_DATA_DIR")
     assert data_dir() == Path("data")
+
+
+def test_csv_reads_numbers_as_exports_decorate_them(tmp_path: Path) -> None:
+    """A rate written "13.5%", an amount "$1,200" (quoted where "," separates), "?" or "-" for
+    missing: numbers, standardised; a decimal comma in a ";" file; "36 months" stays text."""
+    path = tmp_path / "lending.csv"
+    path.write_text(
+        "int_rate,amount,term,paid\n"
+        '10%," $1,000 ",36 months,1\n'
+        '20%,"$3,000",60 months,0\n'
+        "?,-,36 months,1\n"
+        '30%,"2,000.0",60 months,0\n'
+    )
+    loaded = load_dataset(f"csv:{path}", label="paid", positive="1")
+    assert loaded.feature_names == ["int_rate", "amount", "term=36 months", "term=60 months"]
+    rate, amount = loaded.X[:, 0], loaded.X[:, 1]
+    known = np.array([10.0, 20.0, 20.0, 30.0])  # the missing rate is the mean, 20
+    np.testing.assert_allclose(rate, (known - known.mean()) / known.std(), rtol=1e-6)
+    np.testing.assert_allclose(amount, [-np.sqrt(2), np.sqrt(2), 0.0, 0.0], rtol=1e-6)
+
+    european = tmp_path / "export.csv"
+    european.write_text("revenu;taux;ok\n1.000,5;2,5;oui\n3.000,5;7,5;non\n2.000,5;5;oui\n")
+    loaded = load_dataset(f"csv:{european}", label="ok", positive="oui")
+    assert loaded.feature_names == ["revenu", "taux"]
+    np.testing.assert_allclose(loaded.X[:, 0], loaded.X[:, 1], rtol=1e-6)  # both 1, 3, 2 apart
+    np.testing.assert_allclose(loaded.X[:, 0], [-np.sqrt(1.5), np.sqrt(1.5), 0.0], rtol=1e-6)
+
+    mixed = tmp_path / "mixed.csv"
+    mixed.write_text("grade,paid\n10%,1\nA,0\n10%,1\nA,0\n")  # "A" is no number: text
+    assert load_dataset(f"csv:{mixed}", label="paid", positive="1").feature_names == [
+        "grade=10%",
+        "grade=A",
+    ]
