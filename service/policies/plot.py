@@ -116,9 +116,10 @@ class PLOT(Policy):
         exactly ``D`` of the clone's minibatch slots, drawn uniformly without replacement, and
         the other slots draw from ``D_t(R)`` alone, so the optimism's strength no longer
         depends on how many loans the book has labelled (``D = 3`` is the uniform draw's at
-        about 1,000 labels). Off by default: in round 19's probe (docs/RESULTS.md) ``D = 1``
-        earned more on Bank and MNIST and less on Adult, and left PLOT in the XOR trap on every
-        seed (a pseudo point drawn once cannot lift an unseen cluster).
+        about 1,000 labels). Off by default: in round 19's probe (docs/RESULTS.md; three
+        seeds, one to two standard errors) ``D = 1`` earned more on Bank and MNIST and less on
+        Adult, and left PLOT in the XOR trap on every seed (a pseudo point drawn once cannot
+        lift an unseen cluster).
     margin
         ``kappa`` (4): only base rejects with logit ``>= -kappa`` (on the screen's logits if
         there is one: probability of repayment ``>= sigmoid(-4) = 1.8%``, on Laplace's rule
@@ -742,19 +743,19 @@ class PLOT(Policy):
         with self._buffer.staged(pseudo_X, 1.0, weights) as pseudo_rows:
             # pseudo_draws: the pseudo rows take a fixed number of slots (an empty D_t(R) has
             # no rows to draw the other slots from: then uniform over the pseudo rows)
-            pinned = self.pseudo_draws is not None and len(focus_rows) > 0
+            pin = self.pseudo_draws is not None and len(focus_rows) > 0
             self._clone_trainer.fit(
                 clone,
                 self._buffer.X,
                 self._buffer.y,
-                focus_rows if pinned else np.concatenate([focus_rows, pseudo_rows]),
+                focus_rows if pin else np.concatenate([focus_rows, pseudo_rows]),
                 steps,
                 self._rng,
                 weight=self._buffer.weight if weighted else None,
                 # the proximal pull toward the base weights the clone was copied from
                 anchor=None if self.clone_anchor is None else self._model.theta,
                 anchor_weight=self.clone_anchor or 0.0,
-                pinned=pseudo_rows if pinned else None,
+                pinned=pseudo_rows if pin else None,
                 pinned_draws=self.pseudo_draws or 0,
             )
         return clone

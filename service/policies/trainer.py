@@ -67,8 +67,8 @@ class Trainer:
         ``lambda`` of a fixed Gaussian prior ``theta ~ N(0, I / lambda)`` (0: none). The MAP
         objective ``sum_i w_i BCE_i + (lambda / 2) |theta|^2``, divided by the ``n`` rows of a
         call so that its minibatch estimate is the loss above, is an L2 of ``lambda / n``: each
-        call adds ``lambda / len(rows)`` to ``weight_decay``. Strong while the rows are few,
-        fading as they accumulate.
+        call adds ``lambda / n`` to ``weight_decay``, ``n`` its ``rows`` and ``pinned`` rows.
+        Strong while the rows are few, fading as they accumulate.
     decay_name
         The caller's name for ``weight_decay`` (PLOT's clone: ``"clone_weight_decay"``), the
         field a refusal of AdamW's rule names (:class:`~service.policies.errors.ParameterError`).
@@ -142,7 +142,8 @@ class Trainer:
         pinned: np.ndarray | None = None,
         pinned_draws: int = 0,
     ) -> None:
-        """Run ``steps`` Adam steps on minibatches drawn uniformly with replacement.
+        """Run ``steps`` Adam steps on minibatches drawn uniformly with replacement (but for
+        ``pinned`` rows, which fill a fixed number of slots).
 
         Parameters
         ----------
@@ -183,9 +184,9 @@ class Trainer:
             return
         m, (beta1, beta2) = self.batch_size, self.betas
         # the L2 of this call: the constant one, plus the fixed prior's lambda / n
-        weight_decay = (
-            self.weight_decay + self.prior / len(rows) if self.prior else self.weight_decay
-        )
+        # the rows the loss is a mean over: the pinned ones count too, as when drawn uniformly
+        n_rows = len(rows) + (len(pinned) if pinned is not None and pinned_draws > 0 else 0)
+        weight_decay = self.weight_decay + self.prior / n_rows if self.prior else self.weight_decay
         # the proximal pull mu (theta - theta_0), as mu theta - (mu theta_0), the latter once
         scaled_anchor = anchor * anchor_weight if anchor is not None and anchor_weight else None
         fused, decoupled = _FUSED[self.optimizer], self.optimizer == "adamw"
@@ -281,30 +282,48 @@ def _minibatch_indices(
     (the same stream as one call for all steps) and bounded memory for any step count.
 
     With ``pinned`` (see ``Trainer.fit``), its ``pinned_draws`` copies of each row fill slots
-    drawn uniformly without replacement among all the call's: how many fall in each chunk is
-    drawn first (multivariate hypergeometric, over the copies in random order), then, per
-    chunk, which of its slots (a permutation of the chunk's), so memory stays one chunk's."""
+    drawn uniformly without replacement among all the call's (:func:`_pinned_copies`); each
+    chunk's pinned slots are drawn just before its indices, so the indices' memory stays one
+    chunk's (the copies' is bounded by ``pinned_draws``' domain, service/params.py)."""
     rows = np.asarray(rows, dtype=np.int64)
-    if pinned is None or not len(pinned) or pinned_draws <= 0:
-        for start in range(0, steps, _DRAW_CHUNK):
-            size = (min(_DRAW_CHUNK, steps - start), batch_size)
-            yield from torch.from_numpy(rows[rng.integers(0, len(rows), size=size)])
-        return
-    chunks = [
-        min(_DRAW_CHUNK, steps - start) * batch_size for start in range(0, steps, _DRAW_CHUNK)
+    shapes = [
+        (min(_DRAW_CHUNK, steps - start), batch_size) for start in range(0, steps, _DRAW_CHUNK)
     ]
-    # no more copies than there are slots: a huge pinned_draws costs no memory
-    copies = min(pinned_draws, -(-sum(chunks) // len(pinned)))
-    fill = np.tile(np.asarray(pinned, dtype=np.int64), copies)[: sum(chunks)]
-    if len(chunks) == 1:
-        per_chunk = np.array([len(fill)])
-    else:
-        fill = rng.permutation(fill)
-        per_chunk = rng.multivariate_hypergeometric(chunks, len(fill))
-    offsets = np.concatenate([[0], np.cumsum(per_chunk)])
-    for chunk, start in enumerate(range(0, steps, _DRAW_CHUNK)):
-        slots = rng.permutation(chunks[chunk])[: per_chunk[chunk]]
-        size = (min(_DRAW_CHUNK, steps - start), batch_size)
-        idx = rows[rng.integers(0, len(rows), size=size)]
-        idx.reshape(-1)[slots] = fill[offsets[chunk] : offsets[chunk + 1]]
+    fill, per_chunk = _pinned_copies([a * b for a, b in shapes], rng, pinned, pinned_draws)
+    offset = 0
+    for shape, count in zip(shapes, per_chunk, strict=True):
+        size = shape[0] * shape[1]
+        # one chunk: a permutation of its slots, the stream round 19's records were drawn with
+        slots = (
+            (
+                rng.permutation(size)[:count]
+                if len(shapes) == 1
+                else rng.choice(size, count, replace=False)
+            )
+            if count
+            else None
+        )
+        idx = rows[rng.integers(0, len(rows), size=shape)]
+        if slots is not None:
+            idx.reshape(-1)[slots] = fill[offset : offset + count]
+            offset += count
         yield from torch.from_numpy(idx)
+
+
+def _pinned_copies(
+    chunk_slots: list[int], rng: np.random.Generator, pinned: np.ndarray | None, draws: int
+) -> tuple[np.ndarray, list[int]]:
+    """The pinned rows' copies in the order they fill the chunks, and how many fall in each
+    chunk (multivariate hypergeometric over the chunks' slots, the copies in random order);
+    no copies without pinned rows. At most every slot is pinned: then which rows lose a copy
+    is drawn too."""
+    if pinned is None or not len(pinned) or draws <= 0:
+        return np.empty(0, np.int64), [0] * len(chunk_slots)
+    total = sum(chunk_slots)
+    # no more copies than there are slots: a huge pinned_draws costs no memory
+    copies = np.tile(np.asarray(pinned, dtype=np.int64), min(draws, -(-total // len(pinned))))
+    if len(chunk_slots) == 1:
+        fill = rng.permutation(copies)[:total] if len(copies) > total else copies
+        return fill, [len(fill)]
+    fill = rng.permutation(copies)[:total]
+    return fill, rng.multivariate_hypergeometric(chunk_slots, len(fill)).tolist()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import io
 import math
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -859,13 +860,13 @@ def test_bootstrap_coin_refuses_what_it_cannot_mean(params):
 
 
 def test_pinned_rows_fill_exactly_their_draws_and_the_rest_draw_from_the_rows():
-    """``pinned`` rows take exactly ``pinned_draws`` slots each, spread over the steps; every
-    other slot is one of ``rows``; past the slots there are, every slot is pinned; without
-    them the stream is the plain one."""
+    """``pinned`` rows take exactly ``pinned_draws`` slots each, spread over the steps, and
+    every other slot is one of ``rows``; with more copies than slots every slot is pinned,
+    the rows that lose a copy drawn; without pinned rows the stream is the plain one."""
     rows, pinned = np.arange(50), np.array([100, 101, 102])
 
-    def draws(**pin) -> np.ndarray:
-        batches = _minibatch_indices(rows, 40, 8, np.random.default_rng(4), **pin)
+    def draws(steps: int = 40, seed: int = 4, **pin) -> np.ndarray:
+        batches = _minibatch_indices(rows, steps, 8, np.random.default_rng(seed), **pin)
         return torch.stack(list(batches)).numpy()
 
     drawn = draws(pinned=pinned, pinned_draws=5)
@@ -874,20 +875,57 @@ def test_pinned_rows_fill_exactly_their_draws_and_the_rest_draw_from_the_rows():
     assert bool((drawn[drawn < 100] < 50).all()) and int((drawn < 50).sum()) == 320 - 15
     pinned_steps = np.nonzero(drawn >= 100)[0]  # spread over the steps, not the first slots
     assert pinned_steps.min() < 10 and pinned_steps.max() >= 30
-    assert set(draws(pinned=pinned, pinned_draws=10**6).ravel()) == set(pinned.tolist())
+    # 10**7 copies of each row would take 240 MB: capped at the 320 slots
+    tracemalloc.start()
+    full = draws(pinned=pinned, pinned_draws=10**7)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert sorted(int((full == row).sum()) for row in pinned) == [106, 107, 107]
+    assert peak < 5_000_000
+
+    def loser(seed: int) -> int:  # the row with one copy fewer
+        counts = [(draws(seed=seed, pinned=pinned, pinned_draws=10**7) == r).sum() for r in pinned]
+        return int(pinned[np.argmin(counts)])
+
+    losers = {loser(seed) for seed in range(6)}
+    assert len(losers) > 1  # which row loses a copy is drawn, not always the last
     plain = draws()
-    assert np.array_equal(draws(pinned=None, pinned_draws=5), plain)
-    # over several chunks of steps (600 steps: 256 + 256 + 88) as exactly, spread over them
-    many = torch.stack(list(_minibatch_indices(rows, 600, 8, np.random.default_rng(5), pinned, 7)))
+    for none in (
+        {"pinned": None, "pinned_draws": 5},
+        {"pinned": np.array([], int), "pinned_draws": 5},
+        {"pinned": pinned, "pinned_draws": 0},
+    ):
+        assert np.array_equal(draws(**none), plain)
+    # over several chunks of steps (600 steps: 256 + 256 + 88) as exactly, spread over the
+    # chunks and within them
+    many = draws(steps=600, seed=5, pinned=pinned, pinned_draws=7)
     assert [int((many == row).sum()) for row in pinned] == [7, 7, 7]
-    pinned_steps = np.nonzero(many.numpy() >= 100)[0]
+    pinned_steps = np.nonzero(many >= 100)[0]
     assert pinned_steps.min() < 256 and pinned_steps.max() >= 512
+    assert (pinned_steps % 256).max() > 128
     # and which rows land in which chunk is random, not the rows' order
     forty = np.arange(100, 140)
-    spread = torch.stack(list(_minibatch_indices(rows, 600, 8, np.random.default_rng(6), forty, 1)))
-    early = sorted(int(r) for r in spread[:256].unique() if r >= 100)
+    spread = draws(steps=600, seed=6, pinned=forty, pinned_draws=1)
+    early = sorted(int(r) for r in np.unique(spread[:256]) if r >= 100)
     assert 0 < len(early) < 40 and early != list(range(100, 100 + len(early)))
-    assert np.array_equal(draws(pinned=pinned, pinned_draws=0), plain)
+
+
+def test_the_prior_counts_the_pinned_rows_among_the_rows():
+    """The prior's L2 is ``lambda / n`` over the rows a call trains on, pinned ones included,
+    as when they are drawn uniformly with the others."""
+    rng = np.random.default_rng(0)
+    X = torch.from_numpy(rng.standard_normal((60, 2)).astype(np.float32))
+    y = (X[:, 0] > 0).float()
+    start = MLP(2, 8, np.random.default_rng(1))
+    rows, pinned = np.arange(50), np.arange(50, 60)
+
+    def fit(trainer: Trainer) -> torch.Tensor:
+        net = start.clone()
+        trainer.fit(net, X, y, rows, 30, np.random.default_rng(2), pinned=pinned, pinned_draws=3)
+        return net.theta
+
+    with_prior = fit(Trainer(lr=0.05, prior=6.0, optimizer="adam"))
+    assert torch.equal(with_prior, fit(Trainer(lr=0.05, weight_decay=6.0 / 60, optimizer="adam")))
 
 
 def test_pseudo_draws_pins_the_pseudo_points_and_draws_the_rest_from_the_focus_set():
@@ -913,6 +951,16 @@ def test_pseudo_draws_pins_the_pseudo_points_and_draws_the_rest_from_the_focus_s
     assert torch.equal(clone.theta, expected.theta)
     uniform, _ = _labelled_plot(radius=1.5)
     assert not torch.equal(uniform._optimistic_clone(pseudo_X).theta, clone.theta)
+
+
+def test_pseudo_draws_with_an_empty_focus_set_draws_the_pseudo_points_alone():
+    """No labelled row within ``R`` of a pseudo point: nothing to draw the other slots from, so
+    the clone trains on the pseudo points alone, as the uniform draw does."""
+    far = torch.tensor([[50.0, 50.0], [-50.0, 50.0]])
+    pinned, _ = _labelled_plot(radius=0.01, pseudo_draws=4)
+    uniform, _ = _labelled_plot(radius=0.01)
+    assert len(pinned._focus(far)[0]) == 0
+    assert torch.equal(pinned._optimistic_clone(far).theta, uniform._optimistic_clone(far).theta)
 
 
 @pytest.mark.parametrize("draws", [0, -1, 2.5, True])
