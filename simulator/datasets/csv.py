@@ -25,12 +25,12 @@ SNIFF_BYTES = 64 * 1024
 # Text that means "no value" in a numeric column, besides what pandas already reads as missing
 # ("", "NA", "NaN", "null", ...): UCI's "?" and a spreadsheet's dash.
 CSV_MISSING_TOKENS = ("?", "-")
-# A number as exports decorate it: a currency sign before it, a percent sign after it, and
-# thousands grouped by "," (by "." with a decimal comma, in a ";"-separated file).
-_CURRENCY, _PERCENT = r"^[$€£]\s*", r"\s*%$"
+# A number as exports decorate it: a sign, a currency sign, a percent sign, accounting's
+# parentheses for a negative, thousands grouped by "," (by "." with a decimal comma).
+_PARENTHESES, _CURRENCY, _PERCENT = r"^\((.*)\)$", r"^([+-]?)\s*[$€£]\s*", r"\s*%$"
 _GROUPED = {
     ",": r"^([+-]?\d{1,3}(?:,\d{3})+)(\.\d+)?$",
-    ";": r"^([+-]?\d{1,3}(?:\.\d{3})+)(,\d+)?$",
+    ".": r"^([+-]?\d{1,3}(?:\.\d{3})+)(,\d+)?$",
 }
 
 
@@ -135,45 +135,55 @@ def load_csv(
 def decorated_numbers(column: pd.Series, separator: str) -> pd.Series | None:
     """The column as numbers if every value is one as a spreadsheet exports it, else None.
 
-    Stripped, a value is missing if pandas did not read one or it is ``"?"`` or ``"-"``; else
-    a leading ``$``, ``€`` or ``£`` and a trailing ``%`` are dropped, and so are thousands
-    separators: ``"1,234.5"`` in a file separated by ``,`` (where such a value is quoted),
-    ``tab`` or ``|``; ``"1.234,5"`` in one separated by ``;``, where a comma is the decimal
-    point (``"12,5"`` is 12.5; the convention of spreadsheets in decimal-comma locales). Why:
-    a column such as an interest rate written ``"13.56%"`` would otherwise be read as text and
-    one-hot encoded, 32 categories kept of its hundreds, and the rate's order lost.
+    Stripped, a value is missing if pandas did not read one or it is ``"?"`` or ``"-"``. Else
+    ``"(x)"`` is ``-x`` (accounting), a ``$``, ``€`` or ``£`` after an optional sign and a
+    trailing ``%`` are dropped, and so are thousands separators: ``"1,234.5"``; or, in a file
+    separated by ``;`` where some value of the column holds a comma, that comma is the decimal
+    point and ``"1.234,5"`` is 1234.5 (the convention of spreadsheets in decimal-comma
+    locales; without a comma in the column a ``.`` is the decimal point there too). Why: a
+    column such as an interest rate written ``"13.56%"`` would otherwise be read as text and
+    one-hot encoded, 32 categories kept of its hundreds, and the rate's order lost. Parsed
+    once per distinct value.
 
-    >>> decorated_numbers(pd.Series(["13.5%", " $1,234.5 ", "?", None]), ",").tolist()
-    [13.5, 1234.5, nan, nan]
-    >>> decorated_numbers(pd.Series(["1.234,5", "12,5"]), ";").tolist()
-    [1234.5, 12.5]
+    >>> decorated_numbers(pd.Series(["13.5%", " $1,234.5 ", "?", None, "(£2)"]), ",").tolist()
+    [13.5, 1234.5, nan, nan, -2.0]
+    >>> decorated_numbers(pd.Series(["1.234,5", "12,5", "-€3"]), ";").tolist()
+    [1234.5, 12.5, -3.0]
+    >>> decorated_numbers(pd.Series(["0.125", "0.15", "?"]), ";").tolist()  # no comma
+    [0.125, 0.15, nan]
     >>> decorated_numbers(pd.Series(["36 months", "60 months"]), ",") is None
     True
     """
-    text = column.astype("string").str.strip()
+    codes, distinct = pd.factorize(column)  # missing values: code -1
+    text = pd.Series(distinct, dtype="string").str.strip()
     text = text.mask(text.isin(CSV_MISSING_TOKENS) | (text == ""))
-    text = text.str.replace(_CURRENCY, "", regex=True).str.replace(_PERCENT, "", regex=True)
-    decimal_comma = separator == ";"
-    grouped = _GROUPED[";" if decimal_comma else ","]
-    parts = text.str.extract(grouped)
+    text = text.str.replace(_PARENTHESES, r"-\1", regex=True)
+    text = text.str.replace(_CURRENCY, r"\1", regex=True).str.replace(_PERCENT, "", regex=True)
+    decimal_comma = separator == ";" and bool(text.str.contains(",", regex=False).any())
     thousands = "." if decimal_comma else ","
-    text = text.where(
-        parts[0].isna(), parts[0].str.replace(thousands, "", regex=False) + parts[1].fillna("")
-    )
+    parts = text.str.extract(_GROUPED[thousands])
+    grouped = parts[0].str.replace(thousands, "", regex=False) + parts[1].fillna("")
+    text = text.where(parts[0].isna(), grouped)
     if decimal_comma:
         text = text.str.replace(",", ".", regex=False)
-    numbers = pd.to_numeric(text, errors="coerce")
-    if numbers.notna().sum() == 0 or bool((numbers.isna() & text.notna()).any()):
+    numbers = pd.to_numeric(text, errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
+    if not np.isfinite(numbers).any() or bool((np.isnan(numbers) & text.notna().to_numpy()).any()):
         return None
-    return numbers.astype(np.float64)
+    values = np.full(len(codes), np.nan)
+    values[codes >= 0] = numbers[codes[codes >= 0]]
+    return pd.Series(values, index=column.index)
 
 
 def read_table(path: Path, label: str) -> tuple[pd.DataFrame, str]:
-    """Read ``path`` with its sniffed separator and the first encoding that decodes it; the
-    table and the separator.
+    """Read ``path`` with its sniffed separator and the first encoding that decodes it.
 
     The label column is read as text, so that "1" stays "1" (not 1.0 in a column with missing
     values). Sniffing once and reading with pandas' C parser keeps a large book fast to load.
+
+    Returns
+    -------
+    table, separator
+        The file's rows and columns, and the separator they were split on.
     """
     for encoding in CSV_ENCODINGS:
         try:

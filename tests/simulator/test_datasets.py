@@ -351,6 +351,23 @@ def test_csv_reads_numbers_as_exports_decorate_them(tmp_path: Path) -> None:
     np.testing.assert_allclose(loaded.X[:, 0], loaded.X[:, 1], rtol=1e-6)  # both 1, 3, 2 apart
     np.testing.assert_allclose(loaded.X[:, 0], [-np.sqrt(1.5), np.sqrt(1.5), 0.0], rtol=1e-6)
 
+    signs = tmp_path / "signs.csv"  # each row's two columns are the same number, written two ways
+    signs.write_text(
+        "a,b,paid\n"
+        '"-$1,200","(1,200)",1\n'
+        "€3,£3,0\n"
+        '12 %," 12 ",1\n'
+        '"-1,000,000.5",-1000000.5,0\n'
+        '"  ",?,1\n'
+        '"1,200 %",1200,0\n'
+        "€3,£3,1\n"
+    )
+    loaded = load_dataset(f"csv:{signs}", label="paid", positive="1")
+    assert loaded.feature_names == ["a", "b"]
+    np.testing.assert_array_equal(loaded.X[:, 0], loaded.X[:, 1])
+    assert loaded.X[4, 0] == 0.0 and len(np.unique(loaded.X[:, 0])) == 6  # blank: the mean
+    assert loaded.X[1, 0] == loaded.X[6, 0]  # a value seen twice
+
     mixed = tmp_path / "mixed.csv"
     mixed.write_text("grade,paid\n10%,1\nA,0\n10%,1\nA,0\n")  # "A" is no number: text
     assert load_dataset(f"csv:{mixed}", label="paid", positive="1").feature_names == [
