@@ -274,3 +274,9 @@ def test_a_history_given_to_the_episode_is_the_one_it_imports_and_reports_agains
     ((X, _),) = client.imports
     np.testing.assert_array_equal(X, synthetic.X[other.accepted])
     assert record["history_loans"] == 180 != built["history_loans"]
+    # every field reports against the given incumbent: as the episode that builds it itself
+    wider = dataclasses.replace(episode, incumbent_accept=0.6)
+    expected = run_episode(AcceptClient(), synthetic, baseline, wider)
+    differ = {k for k in record if k != "wall_s" and record[k] != expected[k]}
+    assert differ == {"incumbent_accept"}  # the episode's setting, which the record repeats
+    assert record["incumbent_reward"] != built["incumbent_reward"]
