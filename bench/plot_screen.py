@@ -141,7 +141,15 @@ def small_book(dataset: Dataset, rows: int) -> Dataset:
 def trap(specs: list[str], seeds: list[int]) -> str:
     """The XOR trap of ``tests/simulator/test_protocol.py`` for each spec and seed: per seed the
     share of late-cluster repayers lent to over the last third and the pseudo-labelled repayers;
-    it escapes if every seed has a share above 0.8 and at least one pseudo-labelled repayer."""
+    it escapes if every seed has a share above 0.8 and, for a PLOT policy, at least one
+    pseudo-labelled repayer (the optimism got it out; another policy pseudo-labels none).
+
+    >>> table = trap(["greedy", "egreedy", "vw_epsilon", "plot"], [0])
+    >>> [row.rsplit("|", 2)[1].strip() for row in table.splitlines()[2:]]
+    ['no', 'yes', 'yes', 'yes']
+    """
+    from service.policies import hyper_parameter_names
+    from service.policies.plot import PLOT
     from simulator.specs import parse_policy
     from simulator.xor_figure import run_trap
 
@@ -152,11 +160,13 @@ def trap(specs: list[str], seeds: list[int]) -> str:
     ]
     for spec in specs:
         algorithm, params = parse_policy(spec, {})
+        # the trap's short fits, for the policies that train a network (not Vowpal Wabbit's)
+        budget = {"steps": 50} if "steps" in hyper_parameter_names(algorithm) else {}
         cells, escapes = [], True
         for seed in seeds:
-            record, _, _, rate = run_trap(algorithm, seed, batches=45, steps=50, **params)
+            record, policy, _, rate = run_trap(algorithm, seed, batches=45, **{**budget, **params})
             positives = record["pseudo_labelled_pos"] or 0
-            escapes &= rate > 0.8 and positives > 0
+            escapes &= rate > 0.8 and (positives > 0 or not isinstance(policy, PLOT))
             cells.append(f"{rate:.2f} / {positives}")
         lines.append(f"| {spec} | " + " | ".join(cells) + f" | {'yes' if escapes else 'no'} |")
     return "\n".join(lines)

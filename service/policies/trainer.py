@@ -292,17 +292,10 @@ def _minibatch_indices(
     fill, per_chunk = _pinned_copies([a * b for a, b in shapes], rng, pinned, pinned_draws)
     offset = 0
     for shape, count in zip(shapes, per_chunk, strict=True):
-        size = shape[0] * shape[1]
-        # one chunk: a permutation of its slots, the stream round 19's records were drawn with
-        slots = (
-            (
-                rng.permutation(size)[:count]
-                if len(shapes) == 1
-                else rng.choice(size, count, replace=False)
-            )
-            if count
-            else None
-        )
+        size, slots = shape[0] * shape[1], None
+        if count:  # one chunk: a permutation of its slots, the stream round 19's records used
+            one = len(shapes) == 1
+            slots = rng.permutation(size)[:count] if one else rng.choice(size, count, replace=False)
         idx = rows[rng.integers(0, len(rows), size=shape)]
         if slots is not None:
             idx.reshape(-1)[slots] = fill[offset : offset + count]
