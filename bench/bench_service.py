@@ -11,7 +11,10 @@ before the server starts (the server rebuilds its buffer from them, as after a r
 are timed on the client, each followed by ``PLOT.decide`` on the same batch in this process (same
 rows and batches, so the same decisions), so both sides see the same load on the machine.
 overhead = (HTTP p50 - step p50) / step p50; the target is <= 15%. Beside it, the median over
-batches of HTTP minus step for the same batch: the service's own cost per decide, in ms.
+batches of HTTP minus step for the same batch: the service's own cost per decide, in ms. A last
+cell per mode does the same with a greedy policy that trains nothing (``steps = 0``, 1,000
+labelled rows): the service's fixed cost per decide whatever the policy, and so the smallest
+step for which a 15% overhead is reachable at all.
 
 PLOT runs with epsilon = 1.0 on both sides, not the default 0.1: the clone is trained only when
 some coin-selected applicant is a base reject, so with epsilon = 0.1 some batches train it and
@@ -52,7 +55,7 @@ from service.db.session import create_db_engine
 from service.db.store import Store
 from service.domain import PolicySpec
 from service.engine import DecisionEngine
-from service.policies.plot import PLOT
+from service.policies import make_policy
 from simulator.server import spawn_server
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,6 +65,10 @@ WARMUP = 3
 FEEDBACK_BATCH = 500
 TORCH_THREADS = 1  # the server's default (PLOT_TORCH_THREADS)
 PLOT_PARAMS: dict[str, Any] = {"epsilon": 1.0, "seed": 0}  # default params otherwise
+# A policy that trains nothing (greedy, no Adam step): its decide over HTTP is the service's
+# fixed cost, whatever the step; at FLOOR_ROWS labelled rows
+FLOOR_POLICY: tuple[str, dict[str, Any]] = ("greedy", {"steps": 0, "seed": 0})
+FLOOR_ROWS = 1_000
 SYNCHRONOUS_MODES = ("OFF", "NORMAL", "FULL", "EXTRA")
 START_TIMEOUT_S = 120.0
 HTTP_TIMEOUT_S = 300.0
@@ -97,6 +104,7 @@ class LatencyRow:
     n_labelled: int
     http: Timings
     step: Timings
+    algorithm: str = "plot"
 
     @property
     def overhead(self) -> float:
@@ -150,15 +158,23 @@ def sqlite_url(db_path: Path) -> str:
     return f"sqlite:///{db_path}"
 
 
-def prepare_database(db_path: Path, synchronous: str, X: np.ndarray, y: np.ndarray) -> str:
-    """Create the schema, a PLOT policy and its n labelled rows, in process; returns its name."""
-    name = "plot-bench"
+def prepare_database(
+    db_path: Path,
+    synchronous: str,
+    X: np.ndarray,
+    y: np.ndarray,
+    algorithm: str = "plot",
+    params: dict[str, Any] = PLOT_PARAMS,
+) -> str:
+    """Create the schema, a policy (PLOT by default) and its n labelled rows, in process;
+    returns its name."""
+    name = f"{algorithm}-bench"
     db = create_db_engine(sqlite_url(db_path), synchronous)
     try:
         upgrade_to_head(db)
         store = Store(db)
         record = DecisionEngine(store).create_policy(
-            PolicySpec(name, "plot", dict(PLOT_PARAMS), features=N_FEATURES)
+            PolicySpec(name, algorithm, dict(params), features=N_FEATURES)
         )
         store.bulk_insert_labelled(record.id, X, y)
     finally:
@@ -199,14 +215,21 @@ def decide_body(batch: np.ndarray) -> bytes:
 
 # -- decide latency ----------------------------------------------------------------------------
 def time_decides(
-    url: str, name: str, X: np.ndarray, y: np.ndarray, batches: list[np.ndarray]
+    url: str,
+    name: str,
+    X: np.ndarray,
+    y: np.ndarray,
+    batches: list[np.ndarray],
+    algorithm: str = "plot",
+    params: dict[str, Any] = PLOT_PARAMS,
 ) -> tuple[Timings, Timings]:
-    """Each batch POSTed to decide on one keep-alive client, then given to ``PLOT.decide`` in this
-    process (same parameters, rows and batches as the server's policy), in turn: the two sides
-    see the same load on the machine, batch by batch. The first WARMUP are not timed."""
+    """Each batch POSTed to decide on one keep-alive client, then given to the same policy's
+    ``decide`` in this process (same parameters, rows and batches as the server's policy), in
+    turn: the two sides see the same load on the machine, batch by batch. The first WARMUP are
+    not timed."""
     path = f"/v1/policies/{name}/decide"
     bodies = [decide_body(batch) for batch in batches]
-    policy = PLOT(N_FEATURES, **PLOT_PARAMS)
+    policy = make_policy(algorithm, N_FEATURES, **params)
     policy.learn(X, y)
     http, step = _Timer(), _Timer()
     with httpx.Client(base_url=url, timeout=HTTP_TIMEOUT_S) as client:
@@ -244,17 +267,24 @@ class _Timer:
 
 
 def measure_latency(
-    data: Data, n: int, synchronous: str, repeats: int, workdir: Path | None
+    data: Data,
+    n: int,
+    synchronous: str,
+    repeats: int,
+    workdir: Path | None,
+    algorithm: str = "plot",
+    params: dict[str, Any] = PLOT_PARAMS,
 ) -> LatencyRow:
     X, y, batches = draw_cell(data, n, WARMUP + repeats)
     with tempfile.TemporaryDirectory(prefix="bench-service-", dir=workdir) as tmp:
         db_path = Path(tmp) / "plot.db"
-        progress(f"[{synchronous}, n={n:,}] bulk-loading {n:,} labelled rows")
-        name = prepare_database(db_path, synchronous, X, y)
-        progress(f"[{synchronous}, n={n:,}] {WARMUP} + {repeats} decides, HTTP and step in turn")
+        cell = f"[{synchronous}, {algorithm}, n={n:,}]"
+        progress(f"{cell} bulk-loading {n:,} labelled rows")
+        name = prepare_database(db_path, synchronous, X, y, algorithm, params)
+        progress(f"{cell} {WARMUP} + {repeats} decides, HTTP and step in turn")
         with running_server(db_path, synchronous) as url:
-            http, step = time_decides(url, name, X, y, batches)
-    return LatencyRow(synchronous, n, http, step)
+            http, step = time_decides(url, name, X, y, batches, algorithm, params)
+    return LatencyRow(synchronous, n, http, step, algorithm)
 
 
 # -- feedback throughput -----------------------------------------------------------------------
@@ -348,27 +378,38 @@ def print_header(args: argparse.Namespace, data: Data) -> None:
         f"HTTP: POST /v1/policies/{{name}}/decide from one keep-alive httpx client, bodies "
         f"encoded before the clock starts, timed on the client; step: `PLOT.decide` in this "
         f"process on the same labelled rows and batches, each batch's step right after its "
-        f"HTTP decide (both sides under the same load)"
+        f"HTTP decide (both sides under the same load). Last, per mode, the same with "
+        f"`{FLOOR_POLICY[0]}` at {FLOOR_POLICY[1]} on {FLOOR_ROWS:,} labelled rows: a policy "
+        f"that trains nothing, so its HTTP - step is the service's fixed cost"
     )
     print("- overhead = (HTTP p50 - step p50) / step p50; target <= 15%\n")
 
 
 def print_latency(rows: list[LatencyRow]) -> None:
     print(
-        "| synchronous | labelled rows | HTTP p50 | HTTP p99 | step p50 | step p99 | overhead "
-        "| HTTP - step, paired p50 | clone trained (HTTP / step) | same decisions |"
+        "| policy | synchronous | labelled rows | HTTP p50 | HTTP p99 | step p50 | step p99 "
+        "| overhead | HTTP - step, paired p50 | clone trained (HTTP / step) | same decisions |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         same = "yes" if row.http.accepts == row.step.accepts else "no"
         timed = len(row.http.ms)
         print(
-            f"| {row.synchronous} | {row.n_labelled:,} | {row.http.p50:.1f} ms "
+            f"| {row.algorithm} | {row.synchronous} | {row.n_labelled:,} | {row.http.p50:.1f} ms "
             f"| {row.http.p99:.1f} ms | {row.step.p50:.1f} ms | {row.step.p99:.1f} ms "
             f"| {100 * row.overhead:+.1f}% | {row.paired_extra_ms:.1f} ms "
             f"| {row.http.clone_trained}/{timed} / "
             f"{row.step.clone_trained}/{timed} | {same} |"
         )
+    print()
+    for row in rows:
+        if row.algorithm == FLOOR_POLICY[0]:
+            floor = row.paired_extra_ms
+            print(
+                f"- {row.synchronous}: a decide that trains nothing ({row.algorithm}, steps = 0) "
+                f"costs the service {floor:.1f} ms beyond its step, so an overhead of at most "
+                f"15% needs a step of at least {floor / 0.15:.0f} ms"
+            )
     print()
 
 
@@ -433,6 +474,10 @@ def main() -> None:
         measure_latency(data, n, mode, args.repeats, args.workdir)
         for mode in args.synchronous
         for n in args.sizes
+    ]
+    latency += [
+        measure_latency(data, FLOOR_ROWS, mode, args.repeats, args.workdir, *FLOOR_POLICY)
+        for mode in args.synchronous
     ]
     feedback = [
         measure_feedback(data, mode, args.feedback_batches, args.workdir)
