@@ -13,8 +13,9 @@ rows and batches, so the same decisions), so both sides see the same load on the
 overhead = (HTTP p50 - step p50) / step p50; the target is <= 15%. Beside it, the median over
 batches of HTTP minus step for the same batch: the service's own cost per decide, in ms. A last
 cell per mode does the same with a greedy policy that trains nothing (``steps = 0``, 1,000
-labelled rows): the service's fixed cost per decide whatever the policy, and so the smallest
-step for which a 15% overhead is reachable at all.
+labelled rows): a lower bound of the service's cost per decide (a policy with a larger
+checkpoint or more rejects to explain costs it more), and so of the step for which a 15%
+overhead is reachable at all.
 
 PLOT runs with epsilon = 1.0 on both sides, not the default 0.1: the clone is trained only when
 some coin-selected applicant is a base reject, so with epsilon = 0.1 some batches train it and
@@ -105,6 +106,7 @@ class LatencyRow:
     http: Timings
     step: Timings
     algorithm: str = "plot"
+    floor: bool = False  # the policy that trains nothing: no overhead or clone to speak of
 
     @property
     def overhead(self) -> float:
@@ -164,11 +166,11 @@ def prepare_database(
     X: np.ndarray,
     y: np.ndarray,
     algorithm: str = "plot",
-    params: dict[str, Any] = PLOT_PARAMS,
+    params: dict[str, Any] | None = None,
 ) -> str:
     """Create the schema, a policy (PLOT by default) and its n labelled rows, in process;
     returns its name."""
-    name = f"{algorithm}-bench"
+    name, params = f"{algorithm}-bench", PLOT_PARAMS if params is None else params
     db = create_db_engine(sqlite_url(db_path), synchronous)
     try:
         upgrade_to_head(db)
@@ -221,7 +223,7 @@ def time_decides(
     y: np.ndarray,
     batches: list[np.ndarray],
     algorithm: str = "plot",
-    params: dict[str, Any] = PLOT_PARAMS,
+    params: dict[str, Any] | None = None,
 ) -> tuple[Timings, Timings]:
     """Each batch POSTed to decide on one keep-alive client, then given to the same policy's
     ``decide`` in this process (same parameters, rows and batches as the server's policy), in
@@ -229,7 +231,7 @@ def time_decides(
     not timed."""
     path = f"/v1/policies/{name}/decide"
     bodies = [decide_body(batch) for batch in batches]
-    policy = make_policy(algorithm, N_FEATURES, **params)
+    policy = make_policy(algorithm, N_FEATURES, **(PLOT_PARAMS if params is None else params))
     policy.learn(X, y)
     http, step = _Timer(), _Timer()
     with httpx.Client(base_url=url, timeout=HTTP_TIMEOUT_S) as client:
@@ -273,7 +275,7 @@ def measure_latency(
     repeats: int,
     workdir: Path | None,
     algorithm: str = "plot",
-    params: dict[str, Any] = PLOT_PARAMS,
+    params: dict[str, Any] | None = None,
 ) -> LatencyRow:
     X, y, batches = draw_cell(data, n, WARMUP + repeats)
     with tempfile.TemporaryDirectory(prefix="bench-service-", dir=workdir) as tmp:
@@ -284,7 +286,7 @@ def measure_latency(
         progress(f"{cell} {WARMUP} + {repeats} decides, HTTP and step in turn")
         with running_server(db_path, synchronous) as url:
             http, step = time_decides(url, name, X, y, batches, algorithm, params)
-    return LatencyRow(synchronous, n, http, step, algorithm)
+    return LatencyRow(synchronous, n, http, step, algorithm, floor=algorithm == FLOOR_POLICY[0])
 
 
 # -- feedback throughput -----------------------------------------------------------------------
@@ -379,8 +381,8 @@ def print_header(args: argparse.Namespace, data: Data) -> None:
         f"encoded before the clock starts, timed on the client; step: `PLOT.decide` in this "
         f"process on the same labelled rows and batches, each batch's step right after its "
         f"HTTP decide (both sides under the same load). Last, per mode, the same with "
-        f"`{FLOOR_POLICY[0]}` at {FLOOR_POLICY[1]} on {FLOOR_ROWS:,} labelled rows: a policy "
-        f"that trains nothing, so its HTTP - step is the service's fixed cost"
+        f"`{FLOOR_POLICY[0]}` with steps = 0 on {FLOOR_ROWS:,} labelled rows: a policy "
+        f"that trains nothing, so its HTTP - step is a lower bound of the service's cost"
     )
     print("- overhead = (HTTP p50 - step p50) / step p50; target <= 15%\n")
 
@@ -397,18 +399,20 @@ def print_latency(rows: list[LatencyRow]) -> None:
         print(
             f"| {row.algorithm} | {row.synchronous} | {row.n_labelled:,} | {row.http.p50:.1f} ms "
             f"| {row.http.p99:.1f} ms | {row.step.p50:.1f} ms | {row.step.p99:.1f} ms "
-            f"| {100 * row.overhead:+.1f}% | {row.paired_extra_ms:.1f} ms "
-            f"| {row.http.clone_trained}/{timed} / "
-            f"{row.step.clone_trained}/{timed} | {same} |"
+            f"| {'-' if row.floor else f'{100 * row.overhead:+.1f}%'} "
+            f"| {row.paired_extra_ms:.1f} ms "
+            f"| {'-' if row.floor else f'{row.http.clone_trained}/{timed} / '}"
+            f"{'' if row.floor else f'{row.step.clone_trained}/{timed}'} | {same} |"
         )
     print()
     for row in rows:
-        if row.algorithm == FLOOR_POLICY[0]:
+        if row.floor:
             floor = row.paired_extra_ms
             print(
                 f"- {row.synchronous}: a decide that trains nothing ({row.algorithm}, steps = 0) "
                 f"costs the service {floor:.1f} ms beyond its step, so an overhead of at most "
-                f"15% needs a step of at least {floor / 0.15:.0f} ms"
+                f"15% needs a step of at least {floor / 0.15:.0f} ms (more for a policy that "
+                f"costs the service more: compare its paired cost above)"
             )
     print()
 

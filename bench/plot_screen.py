@@ -144,9 +144,9 @@ def trap(specs: list[str], seeds: list[int]) -> str:
     it escapes if every seed has a share above 0.8 and, for a PLOT policy, at least one
     pseudo-labelled repayer (the optimism got it out; another policy pseudo-labels none).
 
-    >>> table = trap(["greedy", "egreedy", "vw_epsilon", "plot"], [0])
+    >>> table = trap(["greedy", "egreedy", "vw_squarecb", "plot"], [3])  # SquareCB: 0.44
     >>> [row.rsplit("|", 2)[1].strip() for row in table.splitlines()[2:]]
-    ['no', 'yes', 'yes', 'yes']
+    ['no', 'yes', 'no', 'yes']
     """
     from service.policies import hyper_parameter_names
     from service.policies.plot import PLOT

@@ -293,7 +293,9 @@ def _minibatch_indices(
     offset = 0
     for shape, count in zip(shapes, per_chunk, strict=True):
         size, slots = shape[0] * shape[1], None
-        if count:  # one chunk: a permutation of its slots, the stream round 19's records used
+        if count:
+            # one chunk: a permutation of its slots, the stream round 19's records were drawn
+            # with; several: a choice, which needs memory only for the chosen slots
             one = len(shapes) == 1
             slots = rng.permutation(size)[:count] if one else rng.choice(size, count, replace=False)
         idx = rows[rng.integers(0, len(rows), size=shape)]
