@@ -222,8 +222,8 @@ def time_decides(
     X: np.ndarray,
     y: np.ndarray,
     batches: list[np.ndarray],
-    algorithm: str = "plot",
-    params: dict[str, Any] | None = None,
+    algorithm: str,
+    params: dict[str, Any],
 ) -> tuple[Timings, Timings]:
     """Each batch POSTed to decide on one keep-alive client, then given to the same policy's
     ``decide`` in this process (same parameters, rows and batches as the server's policy), in
@@ -231,7 +231,7 @@ def time_decides(
     not timed."""
     path = f"/v1/policies/{name}/decide"
     bodies = [decide_body(batch) for batch in batches]
-    policy = make_policy(algorithm, N_FEATURES, **(PLOT_PARAMS if params is None else params))
+    policy = make_policy(algorithm, N_FEATURES, **params)
     policy.learn(X, y)
     http, step = _Timer(), _Timer()
     with httpx.Client(base_url=url, timeout=HTTP_TIMEOUT_S) as client:
@@ -277,6 +277,7 @@ def measure_latency(
     algorithm: str = "plot",
     params: dict[str, Any] | None = None,
 ) -> LatencyRow:
+    params = PLOT_PARAMS if params is None else params
     X, y, batches = draw_cell(data, n, WARMUP + repeats)
     with tempfile.TemporaryDirectory(prefix="bench-service-", dir=workdir) as tmp:
         db_path = Path(tmp) / "plot.db"

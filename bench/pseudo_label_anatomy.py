@@ -46,6 +46,7 @@ from __future__ import annotations
 import argparse
 import copy
 import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -54,9 +55,10 @@ import torch
 from tqdm import tqdm
 
 from service.policies import make_policy, trainer
+from service.policies.base import Decisions, Policy
 from service.policies.network import MLP
 from service.policies.plot import PLOT
-from simulator.datasets import load_dataset
+from simulator.datasets import Dataset, load_dataset
 from simulator.specs import parse_policy
 
 BUCKETS = [-np.inf, -20, -10, -5, -2, -1, 0]
@@ -176,20 +178,14 @@ class Exposure:
 def exposure(spec: str, dataset_name: str, steps: int, seed: int) -> list[str]:
     """The ``--exposure`` table's rows for one PLOT spec: per quarter of the run."""
     dataset = load_dataset(dataset_name)
-    algorithm, params = parse_policy(spec, {})
-    policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
+    policy = _policy(spec, dataset, seed)
     if not isinstance(policy, PLOT):
         raise SystemExit(f"--exposure needs a PLOT policy, got {spec!r}")
-    rng = np.random.default_rng(seed)
     quarters: list[dict[str, list[Any]]] = [
         {"n": [], "draws": [], "label": [], "accept": []} for _ in range(4)
     ]
     with Exposure(policy) as probe:
-        for t in tqdm(range(steps), desc=spec, leave=False):
-            rows = rng.integers(0, len(dataset.y), size=32)
-            X, y = dataset.X[rows], dataset.y[rows]
-            probe.last = None
-            decisions = policy.decide(X)
+        for t, _, y, decisions in _play(policy, dataset, steps, seed, spec, probe):
             quarter = quarters[4 * t // steps]
             quarter["n"].append(policy._buffer.n)
             if probe.last is not None:
@@ -197,13 +193,9 @@ def exposure(spec: str, dataset_name: str, steps: int, seed: int) -> list[str]:
                 quarter["draws"].append(probe.last)
                 quarter["label"].append(y[pseudo])
                 quarter["accept"].append(decisions.accept[pseudo])
-            policy.learn(X[decisions.accept], y[decisions.accept])
     lines = []
     for k, quarter in enumerate(quarters):
-        draws, y, a = (
-            np.concatenate(quarter[key]) if quarter[key] else np.empty(0)
-            for key in ("draws", "label", "accept")
-        )
+        draws, y, a = (_joined(quarter[key]) for key in ("draws", "label", "accept"))
         drawn = draws > 0
         cells = [
             f"{_share(a, mask & (y == 1))} / {_share(a, mask & (y == 0))}"
@@ -215,6 +207,33 @@ def exposure(spec: str, dataset_name: str, steps: int, seed: int) -> list[str]:
             f"| {cells[0]} | {cells[1]} |"
         )
     return lines
+
+
+def _policy(spec: str, dataset: Dataset, seed: int) -> Policy:
+    """The policy of ``spec`` (``algorithm[:name=value...]``) for ``dataset``, seeded."""
+    algorithm, params = parse_policy(spec, {})
+    return make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
+
+
+def _play(
+    policy: Policy, dataset: Dataset, steps: int, seed: int, desc: str, probe: Any = None
+) -> Iterator[tuple[int, np.ndarray, np.ndarray, Decisions]]:
+    """``steps`` i.i.d. batches of 32 from ``seed``: yields each batch's index, features,
+    labels and decisions, then teaches the policy the accepted labels. A probe's ``last`` (a
+    clone's record) is cleared before each decide, so a batch without a clone leaves None."""
+    rng = np.random.default_rng(seed)
+    for t in tqdm(range(steps), desc=desc, leave=False):
+        rows = rng.integers(0, len(dataset.y), size=32)
+        X, y = dataset.X[rows], dataset.y[rows]
+        if probe is not None:
+            probe.last = None
+        decisions = policy.decide(X)
+        yield t, X, y, decisions
+        policy.learn(X[decisions.accept], y[decisions.accept])
+
+
+def _joined(parts: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate(parts) if parts else np.empty(0)
 
 
 def _share(values: np.ndarray, mask: np.ndarray) -> str:
@@ -260,28 +279,21 @@ def anatomy(
     ``null_clone`` the row of the flip table and, for a PLOT policy, the rows of the spill table
     (empty lists where there are none)."""
     dataset = load_dataset(dataset_name)
-    algorithm, params = parse_policy(spec, {})
-    policy = make_policy(algorithm, dataset.n_features, **{"seed": seed, **params})
+    policy = _policy(spec, dataset, seed)
     probe = None
     if null_clone:
         if not isinstance(policy, PLOT):
             raise SystemExit(f"--null-clone needs a PLOT policy, got {spec!r}")
         probe = NullClone(policy)
     spill = Spill() if isinstance(policy, PLOT) else None
-    rng = np.random.default_rng(seed)
     logits, labels, accepted, null_accepted = [], [], [], []
     flips_clone, flips_null = [], []
-    for _ in tqdm(range(steps), desc=spec, leave=False):
-        rows = rng.integers(0, len(dataset.y), size=32)
-        X = dataset.X[rows]
-        if probe is not None:
-            probe.last = None
-        decisions = policy.decide(X)
+    for _, X, batch_y, decisions in _play(policy, dataset, steps, seed, spec, probe):
         pseudo = decisions.pseudo_labelled
         if pseudo.any():
             base = np.log(decisions.p_base[pseudo]) - np.log1p(-decisions.p_base[pseudo])
             logits.append(base)
-            labels.append(dataset.y[rows][pseudo])
+            labels.append(batch_y[pseudo])
             accepted.append(decisions.accept[pseudo])
             if probe is not None and probe.last is not None:
                 features = torch.as_tensor(X, dtype=torch.float32)
@@ -291,10 +303,8 @@ def anatomy(
                 flips_clone.append((decisions.accept != base_accept)[~pseudo])
                 flips_null.append((null_accept != base_accept)[~pseudo])
         if spill is not None and policy.model_version > 0:
-            spill.add(policy, X, decisions, dataset.y[rows])  # type: ignore[arg-type]
-        policy.learn(X[decisions.accept], dataset.y[rows][decisions.accept])
-    f, y, a = (np.concatenate(v) if v else np.empty(0) for v in (logits, labels, accepted))
-    n = np.concatenate(null_accepted) if null_accepted else np.empty(0)
+            spill.add(policy, X, decisions, batch_y)  # type: ignore[arg-type]
+    f, y, a, n = (_joined(v) for v in (logits, labels, accepted, null_accepted))
     lines = []
     for low, high in itertools.pairwise(BUCKETS):
         cells = []
@@ -312,7 +322,7 @@ def anatomy(
             for label in (1, 0)
         ]
         lines.append(f"| {spec} | all | {' | '.join(cells)} |")
-        fc, fn = (np.concatenate(v) if v else np.empty(0) for v in (flips_clone, flips_null))
+        fc, fn = (_joined(v) for v in (flips_clone, flips_null))
         every = np.ones(len(fc), bool)
         flips = [f"| {spec} | {len(fc)} | {_share(fc, every)} | {_share(fn, every)} |"]
         return lines, flips, spilled
