@@ -220,7 +220,19 @@ def _play(
 ) -> Iterator[tuple[int, np.ndarray, np.ndarray, Decisions]]:
     """``steps`` i.i.d. batches of 32 from ``seed``: yields each batch's index, features,
     labels and decisions, then teaches the policy the accepted labels. A probe's ``last`` (a
-    clone's record) is cleared before each decide, so a batch without a clone leaves None."""
+    clone's record) is cleared before each decide, so a batch without a clone leaves None.
+
+    >>> from types import SimpleNamespace
+    >>> data = load_dataset("xor", seed=0)
+    >>> policy, probe = _policy("greedy", data, 0), SimpleNamespace(last="the last clone's")
+    >>> batches = _play(policy, data, 2, 0, "doctest", probe)
+    >>> t, X, y, decisions = next(batches)
+    >>> probe.last is None, t, X.shape, bool(decisions.accept.all())  # the accept-all start
+    (True, 0, (32, 2), True)
+    >>> _ = list(batches)
+    >>> policy._buffer.n >= 32  # the first batch's labels, taught after it was yielded
+    True
+    """
     rng = np.random.default_rng(seed)
     for t in tqdm(range(steps), desc=desc, leave=False):
         rows = rng.integers(0, len(dataset.y), size=32)
