@@ -26,7 +26,7 @@ from service.policies import POLICIES, Policy, hyper_parameter_names, make_polic
 from service.policies.errors import ParameterError
 from service.policies.neural_linucb import NeuralLinUCB
 from service.policies.neuralucb import NeuralUCB
-from service.policies.plot import BOOTSTRAP_TRAININGS, COINS, L2_LADDERS, PLOT
+from service.policies.plot import BOOTSTRAP_TRAININGS, COINS, L2_LADDERS, MARGIN_COUNTS, PLOT
 from service.policies.trainer import OPTIMIZERS
 
 PARAMS_LOC: Loc = ("body", "params")
@@ -124,6 +124,7 @@ PARAM_CHOICES: dict[str, tuple[str, ...]] = {
     "weight_schedule": ("constant", "theorem"),
     "schedule": ("linear", "exponential"),
     "coin": COINS,
+    "margin_count": MARGIN_COUNTS,
     "bootstrap_training": BOOTSTRAP_TRAININGS,
     "l2_score": ("log_loss", "reward"),
     "l2_ladder": L2_LADDERS,
@@ -315,7 +316,8 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
     NeuralUCB's diagonal design (one per weight) or Neural-LinUCB's (hidden + 1)^2 design, or
     for PLOT its band's diagonal design (``nu`` set), its screen's weights
     (``screen_weight_decay`` set), with ``l2_candidates = K > 1`` the K candidates' weights
-    and scores, and with ``coin="bootstrap"`` the members' weights.
+    and scores, with ``coin="bootstrap"`` the members' weights, and with
+    ``margin_count="leverage"`` its (hidden + 1)^2 design.
 
     Examples
     --------
@@ -330,6 +332,8 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
     402
     >>> checkpoint_numbers("plot", {"hidden": 40, "coin": "bootstrap"}, 3)  # and 4 members
     1206
+    >>> checkpoint_numbers("plot", {"hidden": 40, "margin_count": "leverage"}, 3)  # 402 + 41^2
+    2083
     """
     full = effective_params(algorithm, params)
     hidden = int(full["hidden"])
@@ -340,7 +344,8 @@ def checkpoint_numbers(algorithm: str, params: dict[str, Any], n_features: int) 
         screen = theta if full.get("screen_weight_decay") is not None else 0
         k = int(full.get("l2_candidates", 1))
         members = _bootstrap_members(full) * theta
-        return theta + band + screen + (k * (theta + 1) if k > 1 else 0) + members
+        leverage = (hidden + 1) ** 2 if full.get("margin_count") == "leverage" else 0
+        return theta + band + screen + (k * (theta + 1) if k > 1 else 0) + members + leverage
     if issubclass(kind, NeuralUCB):
         return 2 * theta
     if issubclass(kind, NeuralLinUCB):

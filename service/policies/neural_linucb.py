@@ -7,6 +7,7 @@ from typing import Any
 import torch
 
 from service.policies.base import Decisions, Policy
+from service.policies.design import HiddenDesign
 
 
 class NeuralLinUCB(Policy):
@@ -53,25 +54,18 @@ class NeuralLinUCB(Policy):
         super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.alpha = alpha
         self.lam = lam
-        self._design = lam * torch.eye(hidden + 1, dtype=torch.float64)
-
-    def _features(self, X: torch.Tensor) -> torch.Tensor:
-        hidden = self._model.hidden_features(X).double()
-        return torch.cat([hidden, torch.ones(len(X), 1, dtype=torch.float64)], dim=1)
+        self._design = HiddenDesign(hidden, lam)
 
     def _on_learn(self, X: torch.Tensor) -> None:
-        phi = self._features(X)
-        self._design += phi.T @ phi
+        self._design.add(self._model, X)
 
     def _decide(self, X: torch.Tensor) -> Decisions:
         logits = self._model.logits(X)
-        phi = self._features(X)
-        solved = torch.linalg.solve(self._design, phi.T).T  # A^{-1} phi, row by row
-        width = (phi * solved).sum(1).clamp_min(0).sqrt().float()
+        width = self._design.leverage(self._model, X).clamp_min(0).sqrt().float()
         return Decisions.from_logits(logits, logits + self.alpha * width)
 
     def _extra_state(self) -> dict[str, Any]:
-        return {"design": self._design.clone()}
+        return {"design": self._design.matrix.clone()}
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
-        self._design.copy_(state["design"])
+        self._design.matrix.copy_(state["design"])

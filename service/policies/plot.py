@@ -10,12 +10,14 @@ import numpy as np
 import torch
 
 from service.policies.base import Decisions, Policy
+from service.policies.design import HiddenDesign
 from service.policies.errors import ParameterError
 from service.policies.network import MLP
 from service.policies.trainer import Trainer
 
 L2_LADDERS = ("zero_then_up", "down")  # l2_ladder's choices
 COINS = ("constant", "decay", "gap", "bootstrap")  # coin's choices
+MARGIN_COUNTS = ("labels", "leverage")  # margin_count's choices
 BOOTSTRAP_TRAININGS = ("screen", "base")  # bootstrap_training's choices
 
 
@@ -160,6 +162,19 @@ class PLOT(Policy):
         no new label, and PLOT stalls for good (docs/RESULTS.md, rounds 10 and 11; on MNIST
         too). Chosen in round 11 (seeds 175-190). With ``decide_with="band"`` the band is
         then every base reject while ``n`` is that small.
+    margin_count
+        What ``n`` counts in Laplace's rule (``margin_laplace``). ``"labels"`` (the default):
+        every label, one ``n`` for the batch. ``"leverage"``: the labels *like this
+        applicant*, ``n_x = df / h(x)``, with ``h(x) = phi(x)^T A^-1 phi(x)`` the leverage of
+        ``phi(x) = [relu(W1^T x + b1), 1]``, the screen's hidden features (the base model's
+        without a screen), ``A = I + sum_i phi(x_i) phi(x_i)^T`` over the labelled rows, each
+        at the screen's weights when its label arrived (Neural-LinUCB's design,
+        :class:`~service.policies.design.HiddenDesign`), and ``df = tr(A^-1 (A - I))``, which
+        is ``n`` times their mean leverage. So ``n_x`` is about ``n`` for an applicant like the
+        labelled ones and a few for one unlike any: labels elsewhere cannot close the margin
+        on it. In the XOR trap the unseen cluster's rejects have an ``n_x`` of 3-5 while the
+        others' is 30-100 (docs/RESULTS.md, round 20). Costs a ``(hidden + 1)^2`` design, in
+        the checkpoint too, whatever the number of labels.
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -329,6 +344,7 @@ class PLOT(Policy):
         screen_weight_decay: float | None = 1e-4,
         screen_must_reject: bool = True,
         margin_laplace: bool = True,
+        margin_count: str = "labels",
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",
@@ -362,6 +378,8 @@ class PLOT(Policy):
             raise ValueError(
                 f"weight_schedule must be 'constant' or 'theorem', got {weight_schedule!r}"
             )
+        if margin_count not in MARGIN_COUNTS:
+            raise ValueError(f"margin_count must be one of {MARGIN_COUNTS}, got {margin_count!r}")
         if coin not in COINS:
             raise ValueError(f"coin must be one of {COINS}, got {coin!r}")
         if not (isinstance(bootstrap_members, int) and bootstrap_members >= 1):
@@ -442,6 +460,7 @@ class PLOT(Policy):
         self.screen_weight_decay = screen_weight_decay
         self.screen_must_reject = screen_must_reject
         self.margin_laplace = margin_laplace
+        self.margin_count = margin_count
         self.clone_weight_decay = clone_weight_decay
         self.clone_anchor = clone_anchor
         self.weight_schedule = weight_schedule
@@ -464,6 +483,9 @@ class PLOT(Policy):
         self._other_reward = 0.0
         # NeuralUCB's diagonal design of the labelled gradient features (ridge 1), if nu is set
         self._z_diag = torch.ones_like(self._model.theta) if nu is not None else None
+        # margin_count="leverage": the design of the margin network's hidden features over the
+        # labelled rows, each at the weights of its arrival
+        self._leverage_design = HiddenDesign(hidden) if margin_count == "leverage" else None
         self._optimistic_model = self._model
         # the screen (screen_weight_decay): a second network from the same initial weights,
         # trained with Adam's coupled L2, on whose logits the margin is measured
@@ -642,7 +664,7 @@ class PLOT(Policy):
         if self.decide_with != "clone":
             by_clone = pseudo
             if self.decide_with == "band":
-                by_clone = pseudo | self._plausible_rejects(base_logits, screen_logits)
+                by_clone = pseudo | self._plausible_rejects(X, base_logits, screen_logits)
             clone_logits = torch.where(by_clone, clone_logits, base_logits)
         return Decisions.from_logits(base_logits, clone_logits, pseudo)
 
@@ -652,7 +674,7 @@ class PLOT(Policy):
         """The rows the coin may pseudo-label (step 2 before the coin): the plausible rejects,
         which the screen rejects too if ``screen_must_reject``, and within ``nu`` widths of the
         boundary if ``nu`` is set."""
-        candidates = self._plausible_rejects(base_logits, screen_logits)
+        candidates = self._plausible_rejects(X, base_logits, screen_logits)
         if self.screen_must_reject:
             candidates &= screen_logits < 0
         if self.nu is not None:
@@ -660,21 +682,30 @@ class PLOT(Policy):
         return candidates
 
     def _plausible_rejects(
-        self, base_logits: torch.Tensor, screen_logits: torch.Tensor
+        self, X: torch.Tensor, base_logits: torch.Tensor, screen_logits: torch.Tensor
     ) -> torch.Tensor:
         """Base rejects within the margin on the screen's logits (the base model's without a
         screen), ``f_theta_t(x) < 0`` and ``f_screen(x) >= -kappa``; with ``margin_laplace``,
-        ``(n p + 1) / (n + 2) >= sigmoid(-kappa)`` for ``p = sigmoid(f_screen(x))``."""
+        ``(n p + 1) / (n + 2) >= sigmoid(-kappa)`` for ``p = sigmoid(f_screen(x))``, ``n`` by
+        ``margin_count``."""
         rejects = base_logits < 0
         if self.margin is None:
             return rejects
         if not self.margin_laplace:
             return rejects & (screen_logits >= -self.margin)
-        n = self._buffer.n
+        n = self._label_counts(X)
         succession = (n * torch.sigmoid(screen_logits.double()) + 1) / (n + 2)
         # sigmoid(-kappa) written with exp(-kappa) <= 1, which cannot overflow for any margin
         floor = math.exp(-self.margin) / (1 + math.exp(-self.margin))
         return rejects & (succession >= floor)
+
+    def _label_counts(self, X: torch.Tensor) -> float | torch.Tensor:
+        """``n`` of Laplace's rule: the labels, or per row the labels like it, ``df / h(x)``
+        (``margin_count``)."""
+        if self._leverage_design is None:
+            return float(self._buffer.n)
+        leverage = self._leverage_design.leverage(self._margin_network, X)
+        return self._leverage_design.degrees_of_freedom() / leverage
 
     def _width(self, X: torch.Tensor) -> torch.Tensor:
         """NeuralUCB's width ``w(x)`` of each row under the design ``Z``."""
@@ -684,6 +715,13 @@ class PLOT(Policy):
     def _on_learn(self, X: torch.Tensor) -> None:
         if self._z_diag is not None:
             self._z_diag += self._model.squared_gradient_sum(X) / self.hidden
+        if self._leverage_design is not None:
+            self._leverage_design.add(self._margin_network, X)
+
+    @property
+    def _margin_network(self) -> MLP:
+        """The network whose logits the margin is measured on: the screen, or the base model."""
+        return self._model if self._screen is None else self._screen
 
     def _extra_state(self) -> dict[str, Any]:
         state: dict[str, Any] = {}
@@ -691,6 +729,8 @@ class PLOT(Policy):
             state["screen_theta"] = self._screen.theta.clone()
         if self._z_diag is not None:
             state["z_diag"] = self._z_diag.clone()
+        if self._leverage_design is not None:
+            state["leverage_design"] = self._leverage_design.matrix.clone()
         if self._members:
             state["member_thetas"] = torch.stack([net.theta.clone() for net in self._members])
         if self.loss_budget is not None:
@@ -708,6 +748,8 @@ class PLOT(Policy):
             self._screen.theta.copy_(state["screen_theta"])
         if self._z_diag is not None:
             self._z_diag.copy_(state["z_diag"])
+        if self._leverage_design is not None:
+            self._leverage_design.matrix.copy_(state["leverage_design"])
         for member, theta in zip(self._members, state.get("member_thetas", []), strict=True):
             member.theta.copy_(theta)
         if self.loss_budget is not None:

@@ -67,6 +67,13 @@ def test_a_checkpoint_too_large_is_refused(client):
     assert response.status_code == 422, response.text
     assert _locs(response) == [("body", "params", "hidden")]
     assert "max_checkpoint_params" in response.json()["detail"][0]["msg"]
+    # and PLOT's leverage count keeps the same design: at hidden 512 its 263,169 numbers
+    # and two 8-feature networks fit, and at 1024 the design alone (1,050,625) does not
+    leverage = {"margin_count": "leverage", "steps": 1, "clone_steps": 1}
+    response = _create(client, "plot", {**leverage, "hidden": 1024}, 8)
+    assert response.status_code == 422, response.text
+    assert _locs(response) == [("body", "params", "hidden")]
+    assert _create(client, "plot", {**leverage, "hidden": 512}, 8).status_code == 201
 
 
 def test_the_cost_bounds_are_settings(open_app, monkeypatch):
@@ -126,6 +133,7 @@ BROKEN = [
     ("plot", {"screen_must_reject": 0}, "screen_must_reject"),
     ("plot", {"margin_laplace": "yes"}, "margin_laplace"),
     ("plot", {"margin_laplace": 1}, "margin_laplace"),
+    ("plot", {"margin_count": "neighbours"}, "margin_count"),
     ("greedy", {"optimizer": "sgd"}, "optimizer"),
     ("plot", {"seed": -1}, "seed"),
     ("plot", {"seed": 2**64}, "seed"),

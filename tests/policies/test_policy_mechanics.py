@@ -967,3 +967,90 @@ def test_pseudo_draws_with_an_empty_focus_set_draws_the_pseudo_points_alone():
 def test_pseudo_draws_refuses_what_it_cannot_mean(draws):
     with pytest.raises(ValueError):
         PLOT(2, pseudo_draws=draws)
+
+
+# -- round 20: the labels like the applicant (margin_count="leverage") --------------------------
+
+
+def _one_cluster_of_defaulters(**params) -> tuple[PLOT, torch.Tensor, torch.Tensor, list[MLP]]:
+    """A PLOT policy that has lent to 200 applicants of one cluster, every one of whom
+    defaulted (32 labels, a fit, 168 more), a batch of that cluster and of a far one nobody has
+    seen, and the margin network as each group of labels arrived."""
+    rng = np.random.default_rng(4)
+    seen = torch.from_numpy(rng.normal(0.0, 0.3, (200, 2)).astype(np.float32))
+    unseen = torch.from_numpy(rng.normal(6.0, 0.3, (16, 2)).astype(np.float32))
+    policy = PLOT(2, seed=3, **{**SMALL, "steps": 300}, epsilon=1.0, clone_steps=5, **params)
+    assert policy._screen is not None
+    arrivals = []
+    for rows in (seen[:32], seen[32:]):
+        policy.decide(rows[:32])
+        arrivals.append(policy._screen.clone())
+        policy.learn(rows, torch.zeros(len(rows)))
+    return policy, seen[:16], unseen, arrivals
+
+
+def test_the_leverage_count_is_what_the_screen_saw_near_the_applicant():
+    """``n_x = df / h(x)`` over the design of the screen's hidden features, each labelled row
+    at the screen's weights when its label arrived: about the 200 labels for the seen
+    cluster, a few for the unseen one; the plain count is 200 for both."""
+    policy, seen, unseen, arrivals = _one_cluster_of_defaulters(margin_count="leverage")
+    plain, _, _, _ = _one_cluster_of_defaulters()
+    assert policy._screen is not None and policy._leverage_design is not None
+    # the second group arrived at the screen's first fit, not at the base model's weights
+    assert not torch.equal(arrivals[1].theta, policy._model.theta)
+    assert not torch.equal(arrivals[0].theta, arrivals[1].theta)
+
+    def features(network: MLP, X: torch.Tensor) -> torch.Tensor:
+        ones = torch.ones(len(X), 1, dtype=torch.float64)
+        return torch.cat([network.hidden_features(X).double(), ones], 1)
+
+    labelled = policy._buffer.labelled_X
+    design = torch.eye(9, dtype=torch.float64)
+    for network, rows in zip(arrivals, (labelled[:32], labelled[32:]), strict=True):
+        design += features(network, rows).T @ features(network, rows)
+    torch.testing.assert_close(policy._leverage_design.matrix, design)
+    inverse, phi = torch.linalg.inv(design), features(policy._screen, unseen)
+    expected = (9 - inverse.trace()) / ((phi @ inverse) * phi).sum(1)
+    torch.testing.assert_close(policy._label_counts(unseen), expected)
+    counts_seen, counts_unseen = policy._label_counts(seen), policy._label_counts(unseen)
+    assert isinstance(counts_seen, torch.Tensor) and isinstance(counts_unseen, torch.Tensor)
+    assert float(counts_seen.median()) > 100 and float(counts_unseen.max()) < 10
+    assert plain._label_counts(unseen) == 200.0
+
+
+def test_with_the_leverage_count_labels_elsewhere_cannot_close_the_margin():
+    """200 labelled defaulters close Laplace's margin on every reject with the plain count
+    (``n > 53`` at ``kappa = 4``); counting the labels like each applicant keeps it open where
+    none were seen, and only there."""
+    candidates = {}
+    for count in ("labels", "leverage"):
+        policy, seen, unseen, _ = _one_cluster_of_defaulters(margin_count=count)
+        X = torch.cat([seen, unseen])
+        assert policy._screen is not None
+        base_logits, screen_logits = policy._model.logits(X), policy._screen.logits(X)
+        assert float(base_logits.max()) < 0 and float(screen_logits.max()) < -4
+        candidates[count] = policy._pseudo_candidates(X, base_logits, screen_logits)
+    assert not candidates["labels"].any()
+    assert candidates["leverage"].tolist() == [False] * 16 + [True] * 16
+
+
+def test_the_leverage_design_survives_a_checkpoint():
+    rng = np.random.default_rng(12)
+    X = rng.normal(0.0, 1.0, (600, 3)).astype(np.float32)
+    y = (X[:, 0] + 0.5 * rng.normal(size=600) > 0).astype(np.int64)
+    params = {**SMALL, "clone_steps": 10, "epsilon": 0.5, "margin_count": "leverage"}
+    original = PLOT(3, seed=9, **params)
+    _play(original, X, y, rng, [32] * 6)
+    restored = PLOT(3, seed=0, **params)
+    state = _restart(original, restored)
+    assert original._leverage_design is not None and restored._leverage_design is not None
+    assert torch.equal(state["leverage_design"], original._leverage_design.matrix)
+    assert torch.equal(restored._leverage_design.matrix, original._leverage_design.matrix)
+    a, b = original.decide(X[300:364]), restored.decide(X[300:364])
+    np.testing.assert_array_equal(a.pseudo_labelled, b.pseudo_labelled)
+    np.testing.assert_array_equal(a.p_decide, b.p_decide)
+
+
+def test_margin_count_refuses_what_it_cannot_mean():
+    with pytest.raises(ValueError):
+        PLOT(2, margin_count="neighbours")
