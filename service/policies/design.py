@@ -54,11 +54,11 @@ class HiddenDesign:
     def leverage(self, network: MLP, X: torch.Tensor) -> torch.Tensor:
         """``phi(x)^T A^-1 phi(x)`` for each row: the squared width of LinUCB's bonus."""
         phi = self.features(network, X)
-        solved = torch.linalg.solve(self.matrix, phi.T).T  # A^-1 phi, row by row
+        solved: torch.Tensor = torch.linalg.solve(self.matrix, phi.T).T  # A^-1 phi, by row
         return (phi * solved).sum(1)
 
     def degrees_of_freedom(self) -> torch.Tensor:
         """``tr(A^-1 (A - lam I)) = dim - lam tr(A^-1)``: the sum of the labelled rows'
         leverages (at the weights they entered with), so ``n`` times their mean."""
-        inverse = torch.linalg.inv(self.matrix)
+        inverse: torch.Tensor = torch.linalg.inv(self.matrix)
         return len(self.matrix) - self.lam * inverse.trace()
