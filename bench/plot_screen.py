@@ -4,6 +4,7 @@
         --policies greedy,plot,plot:margin=None --out runs/screen.jsonl
     python bench/plot_screen.py --table runs/screen.jsonl
     python bench/plot_screen.py --trap --policies plot,plot:margin=2
+    python bench/plot_screen.py --no-repayer-start --policies plot,plot:margin=2
     python bench/plot_screen.py --datasets csv:runs/heldout/germancredit.csv \
         --label creditability --positive good --seeds 100 --policies plot --out runs/g.jsonl
 
@@ -17,7 +18,8 @@ the screen does not need, so its reward equals that of ``python -m simulator exp
 L2 ladder, the share of batches each candidate decided, the selected L2 at a few batches and
 the final scores (``l2_*``). ``--trap`` instead runs the XOR trap that
 ``tests/simulator/test_protocol.py`` asks PLOT's default to escape (seeds 0-4, 45 batches), for
-any policy spec. A ``csv:PATH`` book takes ``--label``, ``--positive`` and ``--drop`` as the
+any policy spec, and ``--no-repayer-start`` the start whose first batch holds no repayer, which
+the same file asks the default to go on lending after. A ``csv:PATH`` book takes ``--label``, ``--positive`` and ``--drop`` as the
 experiment runner does. ``NAME@ROWS`` (``adult@3000``) replays a fixed ``ROWS``-row subset of a
 book, a lender's small book (:func:`small_book`).
 """
@@ -172,6 +174,35 @@ def trap(specs: list[str], seeds: list[int]) -> str:
     return "\n".join(lines)
 
 
+def no_repayer_start(specs: list[str], seeds: list[int]) -> str:
+    """The first-batch-of-defaulters start of ``tests/simulator/test_protocol.py`` for each
+    spec and seed (50 steps a fit, as there): per seed the loans granted after batch 1 and the
+    share of repayers lent to over the last third; it keeps lending if every seed has at least
+    20 loans and a share above 0.05, the test's bar for the default.
+
+    >>> table = no_repayer_start(["plot", "plot:margin_laplace=false"], [0])
+    >>> [row.rsplit("|", 2)[1].strip() for row in table.splitlines()[2:]]
+    ['yes', 'no']
+    """
+    from simulator.no_repayer_start import run_no_repayer_start
+    from simulator.specs import parse_policy
+
+    torch.set_num_threads(1)
+    lines = [
+        "| policy | " + " | ".join(f"seed {seed}" for seed in seeds) + " | keeps lending on all |",
+        "|---" * (len(seeds) + 2) + "|",
+    ]
+    for spec in specs:
+        algorithm, params = parse_policy(spec, {})
+        cells, lends = [], True
+        for seed in seeds:
+            loans, rate = run_no_repayer_start(algorithm, seed, steps=50, **params)
+            lends &= loans >= 20 and rate > 0.05
+            cells.append(f"{loans} / {rate:.2f}")
+        lines.append(f"| {spec} | " + " | ".join(cells) + f" | {'yes' if lends else 'no'} |")
+    return "\n".join(lines)
+
+
 def scenario(record: dict[str, Any]) -> str:
     """The run's start, delay and order as the experiment's report labels them; "cold" when
     they are the paper's.
@@ -287,6 +318,11 @@ def main() -> None:
         "--trap", action="store_true", help="only run the XOR trap (--seeds, default 0-4)"
     )
     parser.add_argument(
+        "--no-repayer-start",
+        action="store_true",
+        help="only run the start whose first batch has no repayer (--seeds, default 0-4)",
+    )
+    parser.add_argument(
         "--stall", type=float, help="also count the seeds whose reward ended below this"
     )
     parser.add_argument(
@@ -299,6 +335,9 @@ def main() -> None:
     seeds = [int(seed) for seed in args.seeds.split(",")] if args.seeds else None
     if args.trap:
         print(trap(args.policies.split(","), seeds or list(range(5))))
+        return
+    if args.no_repayer_start:
+        print(no_repayer_start(args.policies.split(","), seeds or list(range(5))))
         return
     if args.table:
         records = [

@@ -7,13 +7,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from service.policies import Decisions, make_policy
+from service.policies import Decisions
 from simulator.baseline import Baseline
-from simulator.clients import LocalClient, RecordingClient
 from simulator.datasets import Dataset
 from simulator.delays import DelayQueue
+from simulator.no_repayer_start import run_no_repayer_start
 from simulator.protocol import Episode, run_episode
-from simulator.xor_figure import late_repayer_rate, run_trap
+from simulator.xor_figure import run_trap
 
 
 class ScriptedClient:
@@ -110,32 +110,13 @@ def test_plot_escapes_the_trap_that_holds_greedy(seed):
     assert plot_record["pseudo_labelled_pos"] > 0
 
 
-def _after_a_first_batch_of_defaulters(seed: int, **params: Any) -> tuple[int, float]:
-    """PLOT on a book where 10% repay (``x_0 + x_1 > 1.8``, 8 Gaussian features) and the
-    accept-all first batch has no repayer, then i.i.d. batches: the loans granted after batch 1
-    and the share of repayers lent to over the last third of 45 batches."""
-    rng = np.random.default_rng(seed)
-    X = rng.normal(size=(4000, 8)).astype(np.float32)
-    y = (X[:, 0] + X[:, 1] > 1.8).astype(np.int64)
-    dataset = Dataset("no-repayer-first", X, y, [f"x{i}" for i in range(8)], mu=y.astype(float))
-    client = RecordingClient(LocalClient(make_policy("plot", 8, seed=seed, steps=50, **params)))
-    defaulters = np.flatnonzero(y == 0)
-    batches = 45
-    schedule = [defaulters[rng.integers(0, len(defaulters), 32)]]
-    schedule += [rng.integers(0, len(y), 32) for _ in range(batches - 1)]
-    baseline = Baseline(accept=y == 1, accuracy=1.0)
-    run_episode(client, dataset, baseline, Episode(batches, 32, seed), schedule=schedule)
-    loans = sum(int(client.decisions[t].accept.sum()) for t in range(1, batches))
-    return loans, late_repayer_rate(client, y, schedule)
-
-
 @pytest.mark.parametrize("seed", range(5))
 def test_plot_keeps_lending_after_a_first_batch_with_no_repayer(seed):
     """With the plain margin, a first batch of defaulters makes the screen sure that everyone
     defaults: no reject is within the margin, and PLOT hardly lends again (the stall of
     docs/RESULTS.md, rounds 10 and 11). The default's margin, on Laplace's rule, cannot be
     closed by 32 labels: PLOT goes on pseudo-labelling, lending and learning who repays."""
-    plain_loans, plain_rate = _after_a_first_batch_of_defaulters(seed, margin_laplace=False)
-    loans, rate = _after_a_first_batch_of_defaulters(seed)
+    plain_loans, plain_rate = run_no_repayer_start("plot", seed, steps=50, margin_laplace=False)
+    loans, rate = run_no_repayer_start("plot", seed, steps=50)
     assert plain_loans <= 1 and plain_rate == 0.0
     assert loans >= 20 and rate > 0.05
