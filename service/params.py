@@ -77,6 +77,7 @@ class Interval:
 # - pseudo_draws <= 1000: copies of each pseudo row the clone's minibatches hold (memory: one
 #   index per copy, up to max_batch x 1000); a row drawn 1000 times in a fit is memorised, so
 #   more buys nothing;
+# - margin_after <= 1e9: a number of labels, as horizon; more than any book holds means no margin;
 # - loss_budget <= 1e6, loss_allowance <= 1e9: a share of the earnings and a sum of rewards,
 #   kept in float64; a budget that large stops nothing once the other loans have earned, and an
 #   allowance that large stops nothing at all, which null already says.
@@ -86,6 +87,7 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "steps": Interval(0, 100_000),
     "clone_steps": Interval(0, 100_000),
     "pseudo_draws": Interval(1, 1000),
+    "margin_after": Interval(0, 1_000_000_000),
     "horizon": Interval(0, 1_000_000_000),
     "seed": Interval(0, 2**63 - 1),
     "lr": Interval(0, 1, open_low=True),

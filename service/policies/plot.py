@@ -175,6 +175,14 @@ class PLOT(Policy):
         on it. In the XOR trap the unseen cluster's rejects have an ``n_x`` of 3-5 while the
         others' is 30-100 (docs/RESULTS.md, round 20). Costs a ``(hidden + 1)^2`` design, in
         the checkpoint too, whatever the number of labels.
+    margin_after
+        The labels from which on the margin applies (0, the default: from the first); before,
+        every base reject may be pseudo-labelled. Why: the leverage count with a tighter margin
+        closes the margin on a familiar reject sooner than the plain count does, so after a
+        first batch with no repayer it can stall as the plain margin did (round 10). The
+        default's own margin (Laplace's rule, plain count, ``kappa = 4``) opens on every reject
+        for the first 53 labels (``n + 2 <= 1 + e^4``), so ``margin_after=53`` gives another
+        margin that window (docs/RESULTS.md, round 21).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -345,6 +353,7 @@ class PLOT(Policy):
         screen_must_reject: bool = True,
         margin_laplace: bool = True,
         margin_count: str = "labels",
+        margin_after: int = 0,
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",
@@ -378,6 +387,10 @@ class PLOT(Policy):
             raise ValueError(
                 f"weight_schedule must be 'constant' or 'theorem', got {weight_schedule!r}"
             )
+        if isinstance(margin_after, bool) or not (
+            isinstance(margin_after, int) and margin_after >= 0
+        ):
+            raise ValueError(f"margin_after must be an integer >= 0, got {margin_after!r}")
         if margin_count not in MARGIN_COUNTS:
             raise ValueError(f"margin_count must be one of {MARGIN_COUNTS}, got {margin_count!r}")
         if coin not in COINS:
@@ -461,6 +474,7 @@ class PLOT(Policy):
         self.screen_must_reject = screen_must_reject
         self.margin_laplace = margin_laplace
         self.margin_count = margin_count
+        self.margin_after = margin_after
         self.clone_weight_decay = clone_weight_decay
         self.clone_anchor = clone_anchor
         self.weight_schedule = weight_schedule
@@ -687,9 +701,9 @@ class PLOT(Policy):
         """Base rejects within the margin on the screen's logits (the base model's without a
         screen), ``f_theta_t(x) < 0`` and ``f_screen(x) >= -kappa``; with ``margin_laplace``,
         ``(n p + 1) / (n + 2) >= sigmoid(-kappa)`` for ``p = sigmoid(f_screen(x))``, ``n`` by
-        ``margin_count``."""
+        ``margin_count``; every base reject before ``margin_after`` labels."""
         rejects = base_logits < 0
-        if self.margin is None:
+        if self.margin is None or self._buffer.n < self.margin_after:
             return rejects
         if not self.margin_laplace:
             return rejects & (screen_logits >= -self.margin)

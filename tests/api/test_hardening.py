@@ -134,6 +134,8 @@ BROKEN = [
     ("plot", {"margin_laplace": "yes"}, "margin_laplace"),
     ("plot", {"margin_laplace": 1}, "margin_laplace"),
     ("plot", {"margin_count": "neighbours"}, "margin_count"),
+    ("plot", {"margin_after": -1}, "margin_after"),
+    ("plot", {"margin_after": 2.5}, "margin_after"),
     ("greedy", {"optimizer": "sgd"}, "optimizer"),
     ("plot", {"seed": -1}, "seed"),
     ("plot", {"seed": 2**64}, "seed"),
@@ -204,7 +206,16 @@ _MODE["prior"] = {"optimizer": "adam"}
 # the L2 ladder tops at weight_decay x 10^(K-2) <= 10: its domain's K = 7 is for a decay of 1e-4
 # (PLOT refuses K = 7 at its default 0.1, a 422 naming l2_candidates: tested above)
 _MODE["l2_candidates"] = {"weight_decay": 1e-4}
-_INTEGER = {"hidden", "batch_size", "steps", "clone_steps", "pseudo_draws", "horizon", "seed"}
+_INTEGER = {
+    "hidden",
+    "batch_size",
+    "steps",
+    "clone_steps",
+    "pseudo_draws",
+    "margin_after",
+    "horizon",
+    "seed",
+}
 
 
 def test_every_accepted_extreme_value_decides(client):

@@ -1054,3 +1054,23 @@ def test_the_leverage_design_survives_a_checkpoint():
 def test_margin_count_refuses_what_it_cannot_mean():
     with pytest.raises(ValueError):
         PLOT(2, margin_count="neighbours")
+
+
+@pytest.mark.parametrize(("after", "open_to_all"), [(0, False), (200, False), (201, True)])
+def test_margin_after_opens_the_margin_on_every_reject_until_that_many_labels(after, open_to_all):
+    """With 200 labels, all defaults, the plain count closes the margin on every reject; with
+    ``margin_after`` above 200 the margin does not apply yet, and every base reject is a
+    candidate; from 200 on it applies."""
+    policy, seen, unseen, _ = _one_cluster_of_defaulters(margin_after=after)
+    X = torch.cat([seen, unseen])
+    assert policy._screen is not None
+    base_logits, screen_logits = policy._model.logits(X), policy._screen.logits(X)
+    candidates = policy._pseudo_candidates(X, base_logits, screen_logits)
+    assert bool((base_logits < 0).all())
+    assert candidates.tolist() == [open_to_all] * 32
+
+
+@pytest.mark.parametrize("after", [-1, 2.5, True])
+def test_margin_after_refuses_what_it_cannot_mean(after):
+    with pytest.raises(ValueError):
+        PLOT(2, margin_after=after)
