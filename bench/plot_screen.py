@@ -18,10 +18,11 @@ the screen does not need, so its reward equals that of ``python -m simulator exp
 L2 ladder, the share of batches each candidate decided, the selected L2 at a few batches and
 the final scores (``l2_*``). ``--trap`` instead runs the XOR trap that
 ``tests/simulator/test_protocol.py`` asks PLOT's default to escape (seeds 0-4, 45 batches), for
-any policy spec, and ``--no-repayer-start`` the start whose first batch holds no repayer, which
-the same file asks the default to go on lending after. A ``csv:PATH`` book takes ``--label``, ``--positive`` and ``--drop`` as the
-experiment runner does. ``NAME@ROWS`` (``adult@3000``) replays a fixed ``ROWS``-row subset of a
-book, a lender's small book (:func:`small_book`).
+any policy spec, and ``--no-repayer-start`` the start whose first batch holds no repayer,
+after which the same file asks the default to go on lending. A ``csv:PATH`` book takes
+``--label``, ``--positive`` and ``--drop`` as the experiment runner does. ``NAME@ROWS``
+(``adult@3000``) replays a fixed ``ROWS``-row subset of a book, a lender's small book
+(:func:`small_book`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import json
 import math
 import multiprocessing
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -140,6 +142,36 @@ def small_book(dataset: Dataset, rows: int) -> Dataset:
     )
 
 
+def _scenario_table(
+    specs: list[str],
+    seeds: list[int],
+    verdict: str,
+    play: Callable[[str, int, dict[str, Any]], tuple[str, bool]],
+) -> str:
+    """Markdown: one row per spec, a cell per seed and the verdict (``yes`` if every seed
+    passed); ``play(algorithm, seed, params)`` runs one seed and returns its cell and whether
+    it passed. The policies that train a network get the scenarios' short fits (50 steps),
+    unless the spec sets its own."""
+    from service.policies import hyper_parameter_names
+    from simulator.specs import parse_policy
+
+    torch.set_num_threads(1)
+    lines = [
+        "| policy | " + " | ".join(f"seed {seed}" for seed in seeds) + f" | {verdict} |",
+        "|---" * (len(seeds) + 2) + "|",
+    ]
+    for spec in specs:
+        algorithm, params = parse_policy(spec, {})
+        budget = {"steps": 50} if "steps" in hyper_parameter_names(algorithm) else {}
+        cells, passed = [], True
+        for seed in seeds:
+            cell, ok = play(algorithm, seed, {**budget, **params})
+            cells.append(cell)
+            passed &= ok
+        lines.append(f"| {spec} | " + " | ".join(cells) + f" | {'yes' if passed else 'no'} |")
+    return "\n".join(lines)
+
+
 def trap(specs: list[str], seeds: list[int]) -> str:
     """The XOR trap of ``tests/simulator/test_protocol.py`` for each spec and seed: per seed the
     share of late-cluster repayers lent to over the last third and the pseudo-labelled repayers;
@@ -150,57 +182,34 @@ def trap(specs: list[str], seeds: list[int]) -> str:
     >>> [row.rsplit("|", 2)[1].strip() for row in table.splitlines()[2:]]
     ['no', 'yes', 'no', 'yes']
     """
-    from service.policies import hyper_parameter_names
     from service.policies.plot import PLOT
-    from simulator.specs import parse_policy
     from simulator.xor_figure import run_trap
 
-    torch.set_num_threads(1)
-    lines = [
-        "| policy | " + " | ".join(f"seed {seed}" for seed in seeds) + " | escapes on all |",
-        "|---" * (len(seeds) + 2) + "|",
-    ]
-    for spec in specs:
-        algorithm, params = parse_policy(spec, {})
-        # the trap's short fits, for the policies that train a network (not Vowpal Wabbit's)
-        budget = {"steps": 50} if "steps" in hyper_parameter_names(algorithm) else {}
-        cells, escapes = [], True
-        for seed in seeds:
-            record, policy, _, rate = run_trap(algorithm, seed, batches=45, **{**budget, **params})
-            positives = record["pseudo_labelled_pos"] or 0
-            escapes &= rate > 0.8 and (positives > 0 or not isinstance(policy, PLOT))
-            cells.append(f"{rate:.2f} / {positives}")
-        lines.append(f"| {spec} | " + " | ".join(cells) + f" | {'yes' if escapes else 'no'} |")
-    return "\n".join(lines)
+    def play(algorithm: str, seed: int, params: dict[str, Any]) -> tuple[str, bool]:
+        record, policy, _, rate = run_trap(algorithm, seed, batches=45, **params)
+        positives = record["pseudo_labelled_pos"] or 0
+        escapes = rate > 0.8 and (positives > 0 or not isinstance(policy, PLOT))
+        return f"{rate:.2f} / {positives}", escapes
+
+    return _scenario_table(specs, seeds, "escapes on all", play)
 
 
 def no_repayer_start(specs: list[str], seeds: list[int]) -> str:
     """The first-batch-of-defaulters start of ``tests/simulator/test_protocol.py`` for each
-    spec and seed (50 steps a fit, as there): per seed the loans granted after batch 1 and the
-    share of repayers lent to over the last third; it keeps lending if every seed has at least
-    20 loans and a share above 0.05, the test's bar for the default.
+    spec and seed: per seed the loans granted after batch 1 and the share of repayers lent to
+    over the last third; it keeps lending if every seed passes the test's bar for the default
+    (:func:`~simulator.no_repayer_start.keeps_lending`).
 
-    >>> table = no_repayer_start(["plot", "plot:margin_laplace=false"], [0])
-    >>> [row.rsplit("|", 2)[1].strip() for row in table.splitlines()[2:]]
-    ['yes', 'no']
+    >>> no_repayer_start(["plot:margin_laplace=false"], [0]).splitlines()[-1]
+    '| plot:margin_laplace=false | 0 / 0.00 | no |'
     """
-    from simulator.no_repayer_start import run_no_repayer_start
-    from simulator.specs import parse_policy
+    from simulator.no_repayer_start import keeps_lending, run_no_repayer_start
 
-    torch.set_num_threads(1)
-    lines = [
-        "| policy | " + " | ".join(f"seed {seed}" for seed in seeds) + " | keeps lending on all |",
-        "|---" * (len(seeds) + 2) + "|",
-    ]
-    for spec in specs:
-        algorithm, params = parse_policy(spec, {})
-        cells, lends = [], True
-        for seed in seeds:
-            loans, rate = run_no_repayer_start(algorithm, seed, steps=50, **params)
-            lends &= loans >= 20 and rate > 0.05
-            cells.append(f"{loans} / {rate:.2f}")
-        lines.append(f"| {spec} | " + " | ".join(cells) + f" | {'yes' if lends else 'no'} |")
-    return "\n".join(lines)
+    def play(algorithm: str, seed: int, params: dict[str, Any]) -> tuple[str, bool]:
+        loans, rate = run_no_repayer_start(algorithm, seed, **params)
+        return f"{loans} / {rate:.2f}", keeps_lending(loans, rate)
+
+    return _scenario_table(specs, seeds, "keeps lending on all", play)
 
 
 def scenario(record: dict[str, Any]) -> str:

@@ -21,16 +21,22 @@ from simulator.protocol import Episode, run_episode
 from simulator.xor_figure import late_repayer_rate
 
 
+def keeps_lending(loans: int, rate: float) -> bool:
+    """Whether a run went on lending and learning who repays: at least 20 loans after batch 1
+    and more than 5% of the repayers lent to over the last third (the bar
+    ``tests/simulator/test_protocol.py`` sets the default).
+
+    >>> keeps_lending(25, 0.11), keeps_lending(6, 0.0), keeps_lending(60, 0.05)
+    (True, False, False)
+    """
+    return loans >= 20 and rate > 0.05
+
+
 def run_no_repayer_start(
     algorithm: str, seed: int, batches: int = 45, **params: Any
 ) -> tuple[int, float]:
     """Run ``algorithm`` from a first batch of defaulters: the loans granted after batch 1,
-    and the share of repayers lent to over the last third of the batches.
-
-    >>> loans, rate = run_no_repayer_start("plot", 0, steps=50)
-    >>> loans >= 20 and rate > 0.05
-    True
-    """
+    and the share of repayers lent to over the last third of the batches."""
     rng = np.random.default_rng(seed)
     X = rng.normal(size=(4000, 8)).astype(np.float32)
     y = (X[:, 0] + X[:, 1] > 1.8).astype(np.int64)

@@ -34,6 +34,10 @@ class HiddenDesign:
     >>> design.add(net, X)  # 50 labels at one point: the count there is 50
     >>> round(float(design.degrees_of_freedom() / design.leverage(net, X[:1])[0]), 6)
     50.0
+    >>> ridged = HiddenDesign(hidden=3, lam=2.0)
+    >>> ridged.add(net, X)  # the same with a ridge of 2
+    >>> round(float(ridged.degrees_of_freedom() / ridged.leverage(net, X[:1])[0]), 6)
+    50.0
     """
 
     def __init__(self, hidden: int, lam: float = 1.0):
@@ -56,6 +60,14 @@ class HiddenDesign:
         phi = self.features(network, X)
         solved: torch.Tensor = torch.linalg.solve(self.matrix, phi.T).T  # A^-1 phi, by row
         return (phi * solved).sum(1)
+
+    def state(self) -> torch.Tensor:
+        """A copy of ``A``, for a checkpoint."""
+        return self.matrix.clone()
+
+    def load(self, matrix: torch.Tensor) -> None:
+        """Restore ``A`` from :meth:`state`."""
+        self.matrix.copy_(matrix)
 
     def degrees_of_freedom(self) -> torch.Tensor:
         """``tr(A^-1 (A - lam I)) = dim - lam tr(A^-1)``: the sum of the labelled rows'

@@ -65,7 +65,7 @@ class NeuralLinUCB(Policy):
         return Decisions.from_logits(logits, logits + self.alpha * width)
 
     def _extra_state(self) -> dict[str, Any]:
-        return {"design": self._design.matrix.clone()}
+        return {"design": self._design.state()}
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
-        self._design.matrix.copy_(state["design"])
+        self._design.load(state["design"])

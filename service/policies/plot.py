@@ -34,8 +34,9 @@ class PLOT(Policy):
        paper; with a screen ``s_t`` the margin is on its logits, ``-kappa <= f_s_t(x_j) < 0``,
        and ``f_theta_t(x_j) < 0``, or only ``f_s_t(x_j) >= -kappa`` if ``screen_must_reject``
        is False; with ``margin_laplace``, the default, ``f >= -kappa`` reads
-       ``(n sigmoid(f) + 1) / (n + 2) >= sigmoid(-kappa)`` over ``n`` labels; with ``nu`` also
-       ``f_theta_t(x_j) + nu w(x_j) >= 0``);
+       ``(n sigmoid(f) + 1) / (n + 2) >= sigmoid(-kappa)`` over ``n`` labels, or the labels like
+       ``x_j`` (``margin_count``); every base reject before ``margin_after`` labels; with
+       ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
 
            L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
@@ -171,8 +172,9 @@ class PLOT(Policy):
         at the screen's weights when its label arrived (Neural-LinUCB's design,
         :class:`~service.policies.design.HiddenDesign`), and ``df = tr(A^-1 (A - I))``, which
         is ``n`` times their mean leverage. So ``n_x`` is about ``n`` for an applicant like the
-        labelled ones and a few for one unlike any: labels elsewhere cannot close the margin
-        on it. In the XOR trap the unseen cluster's rejects have an ``n_x`` of 3-5 while the
+        labelled ones (above ``n`` for the most typical, so there the margin closes sooner than
+        with the plain count) and a few for one unlike any: labels elsewhere cannot close the
+        margin on it. In the XOR trap the unseen cluster's rejects have an ``n_x`` of 3-5 while the
         others' is 30-100 (docs/RESULTS.md, round 20). Costs a ``(hidden + 1)^2`` design, in
         the checkpoint too, whatever the number of labels.
     margin_after
@@ -180,9 +182,9 @@ class PLOT(Policy):
         every base reject may be pseudo-labelled. Why: the leverage count with a tighter margin
         closes the margin on a familiar reject sooner than the plain count does, so after a
         first batch with no repayer it can stall as the plain margin did (round 10). The
-        default's own margin (Laplace's rule, plain count, ``kappa = 4``) opens on every reject
-        for the first 53 labels (``n + 2 <= 1 + e^4``), so ``margin_after=53`` gives another
-        margin that window (docs/RESULTS.md, round 21).
+        default's own margin (Laplace's rule, plain count, ``kappa = 4``) is open on every
+        reject while ``n + 2 <= 1 + e^4``, up to 53 labels; ``margin_after=53`` gives another
+        margin that window but for its last label (docs/RESULTS.md, round 21).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -461,6 +463,14 @@ class PLOT(Policy):
                 f"{weight_decay * 10 ** (l2_candidates - 2):g} above 10",
                 "l2_candidates",
                 "weight_decay",
+            )
+        if margin_count == "leverage" and (margin is None or not margin_laplace):
+            raise ParameterError(
+                "margin_count='leverage' counts the labels of Laplace's margin: it needs a "
+                "margin and margin_laplace",
+                "margin_count",
+                "margin",
+                "margin_laplace",
             )
         super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.epsilon = epsilon
@@ -744,7 +754,7 @@ class PLOT(Policy):
         if self._z_diag is not None:
             state["z_diag"] = self._z_diag.clone()
         if self._leverage_design is not None:
-            state["leverage_design"] = self._leverage_design.matrix.clone()
+            state["leverage_design"] = self._leverage_design.state()
         if self._members:
             state["member_thetas"] = torch.stack([net.theta.clone() for net in self._members])
         if self.loss_budget is not None:
@@ -763,7 +773,7 @@ class PLOT(Policy):
         if self._z_diag is not None:
             self._z_diag.copy_(state["z_diag"])
         if self._leverage_design is not None:
-            self._leverage_design.matrix.copy_(state["leverage_design"])
+            self._leverage_design.load(state["leverage_design"])
         for member, theta in zip(self._members, state.get("member_thetas", []), strict=True):
             member.theta.copy_(theta)
         if self.loss_budget is not None:

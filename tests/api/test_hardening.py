@@ -134,6 +134,8 @@ BROKEN = [
     ("plot", {"margin_laplace": "yes"}, "margin_laplace"),
     ("plot", {"margin_laplace": 1}, "margin_laplace"),
     ("plot", {"margin_count": "neighbours"}, "margin_count"),
+    ("plot", {"margin_count": "leverage", "margin_laplace": False}, "margin_count"),
+    ("plot", {"margin_count": "leverage", "margin": None}, "margin_count"),
     ("plot", {"margin_after": -1}, "margin_after"),
     ("plot", {"margin_after": 2.5}, "margin_after"),
     ("greedy", {"optimizer": "sgd"}, "optimizer"),
@@ -206,6 +208,8 @@ _MODE["prior"] = {"optimizer": "adam"}
 # the L2 ladder tops at weight_decay x 10^(K-2) <= 10: its domain's K = 7 is for a decay of 1e-4
 # (PLOT refuses K = 7 at its default 0.1, a 422 naming l2_candidates: tested above)
 _MODE["l2_candidates"] = {"weight_decay": 1e-4}
+# the window before the margin applies, tried with the leverage count (a design in the state)
+_MODE["margin_after"] = {"margin_count": "leverage"}
 _INTEGER = {
     "hidden",
     "batch_size",

@@ -192,16 +192,22 @@ def _session(client, name, restart_at=None, reopen=None):
 
 
 @pytest.mark.parametrize("restart_at", [0, 3, 5, 6])
-@pytest.mark.parametrize("algorithm", ["plot", "neuralucb"])
-def test_a_restart_replays_the_books_in_their_place(open_app, tmp_path, algorithm, restart_at):
+@pytest.mark.parametrize(
+    ("algorithm", "params"),
+    [("plot", {}), ("neuralucb", {}), ("plot", {"margin_count": "leverage"})],
+    ids=["plot", "neuralucb", "plot-leverage"],
+)
+def test_a_restart_replays_the_books_in_their_place(
+    open_app, tmp_path, algorithm, params, restart_at
+):
     with open_app(tmp_path / "twin.db") as twin:
-        create_policy(twin, "p", algorithm=algorithm, params={"seed": 4})
+        create_policy(twin, "p", algorithm=algorithm, params={"seed": 4, **params})
         expected, expected_stats = _session(twin, "p")
 
     path = tmp_path / "restarted.db"
     apps = [open_app(path)]
     first = apps[0].__enter__()
-    create_policy(first, "p", algorithm=algorithm, params={"seed": 4})
+    create_policy(first, "p", algorithm=algorithm, params={"seed": 4, **params})
 
     def reopen():
         apps[-1].__exit__(None, None, None)

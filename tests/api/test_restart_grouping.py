@@ -15,10 +15,10 @@ from service.live import deserialise_state
 PARAMS = {"seed": 3, "steps": 20, "hidden": 16}
 
 
-def _before_the_stop(client, algorithm: str, rng: np.random.Generator) -> None:
+def _before_the_stop(client, algorithm: str, params: dict, rng: np.random.Generator) -> None:
     """Two decides; the second's outcomes arrive in three feedback calls, all after the
     checkpoint of that decide: three learn groups for the reload to replay."""
-    create_policy(client, "p", algorithm=algorithm, params=PARAMS)
+    create_policy(client, "p", algorithm=algorithm, params={**PARAMS, **params})
     for _ in range(2):
         decisions = decide(client, applicants(rng, 24), "p")
         accepted = [(d["decision_id"], i % 3 != 0) for i, d in enumerate(decisions) if d["accept"]]
@@ -31,23 +31,31 @@ def _next_decide(client, rng: np.random.Generator) -> list[float]:
     return [d["p_decide"] for d in decide(client, applicants(rng, 24), "p")]
 
 
-@pytest.mark.parametrize("algorithm", ["neuralucb", "neural_linucb"])
-def test_reload_learns_late_outcomes_in_their_feedback_groups(algorithm, open_app, tmp_path):
+@pytest.mark.parametrize(
+    ("algorithm", "params", "key"),
+    [
+        ("neuralucb", {}, "z_diag"),
+        ("neural_linucb", {}, "design"),
+        ("plot", {"margin_count": "leverage"}, "leverage_design"),
+    ],
+)
+def test_reload_learns_late_outcomes_in_their_feedback_groups(
+    algorithm, params, key, open_app, tmp_path
+):
     rng = np.random.default_rng(5)
     with open_app(tmp_path / "twin.db") as twin:
-        _before_the_stop(twin, algorithm, rng)
+        _before_the_stop(twin, algorithm, params, rng)
         expected = _next_decide(twin, rng)
 
     rng = np.random.default_rng(5)
     with open_app(tmp_path / "restarted.db") as first:
-        _before_the_stop(first, algorithm, rng)
+        _before_the_stop(first, algorithm, params, rng)
     with open_app(tmp_path / "restarted.db") as second:  # a new process: only the database
         got = _next_decide(second, rng)
     assert got == expected
     # and the design the next decide checkpointed is the same bit for bit: summed group by group
     # as the outcomes came, not as one block (float sums depend on the grouping)
     twin_state, restarted_state = (_checkpoint(tmp_path / f) for f in ("twin.db", "restarted.db"))
-    key = "z_diag" if algorithm == "neuralucb" else "design"
     assert torch.equal(twin_state[key], restarted_state[key])
 
 

@@ -14,6 +14,7 @@ DOCUMENTED = [
     "network",
     "trainer",
     "buffer",
+    "design",
     "greedy",
     "egreedy",
     "neuralucb",

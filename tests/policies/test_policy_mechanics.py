@@ -14,6 +14,7 @@ import torch
 from policy_helpers import SMALL
 
 from service.policies import PLOT, make_policy
+from service.policies.errors import ParameterError
 from service.policies.network import MLP
 from service.policies.trainer import OPTIMIZERS, Trainer, _minibatch_indices
 
@@ -122,6 +123,16 @@ def test_neural_linucb_bonus_is_alpha_times_the_design_width(alpha):
     bonus = _logit(decisions.p_decide) - _logit(decisions.p_base)
     assert bool((bonus > 0).all())
     assert np.allclose(bonus, alpha * width, atol=1e-4)
+    # and the design is the float64 sum of the learnt rows' features, bit for bit
+    first = torch.cat(
+        [
+            policy._model.hidden_features(torch.from_numpy(X[32:])).double(),
+            torch.ones(32, 1, dtype=torch.float64),
+        ],
+        1,
+    )
+    policy.learn(X[32:], y[32:])
+    assert torch.equal(policy.state_dict()["design"], design + first.T @ first)
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
@@ -1068,6 +1079,25 @@ def test_margin_after_opens_the_margin_on_every_reject_until_that_many_labels(af
     candidates = policy._pseudo_candidates(X, base_logits, screen_logits)
     assert bool((base_logits < 0).all())
     assert candidates.tolist() == [open_to_all] * 32
+
+
+def test_margin_after_opens_the_plain_margin_too():
+    """The window comes before the margin, whichever margin it is."""
+    policy, seen, unseen, _ = _one_cluster_of_defaulters(margin_after=201, margin_laplace=False)
+    X = torch.cat([seen, unseen])
+    assert policy._screen is not None
+    base_logits, screen_logits = policy._model.logits(X), policy._screen.logits(X)
+    assert bool((screen_logits < -policy.margin).all())  # outside the plain margin
+    assert bool(policy._pseudo_candidates(X, base_logits, screen_logits).all())
+
+
+@pytest.mark.parametrize(
+    "params", [{"margin": None}, {"margin_laplace": False}], ids=["no margin", "plain margin"]
+)
+def test_the_leverage_count_refuses_a_margin_it_would_not_count_for(params):
+    with pytest.raises(ParameterError) as refused:
+        PLOT(2, margin_count="leverage", **params)
+    assert refused.value.fields[0] == "margin_count"
 
 
 @pytest.mark.parametrize("after", [-1, 2.5, True])

@@ -11,7 +11,7 @@ from service.policies import Decisions
 from simulator.baseline import Baseline
 from simulator.datasets import Dataset
 from simulator.delays import DelayQueue
-from simulator.no_repayer_start import run_no_repayer_start
+from simulator.no_repayer_start import keeps_lending, run_no_repayer_start
 from simulator.protocol import Episode, run_episode
 from simulator.xor_figure import run_trap
 
@@ -119,4 +119,4 @@ def test_plot_keeps_lending_after_a_first_batch_with_no_repayer(seed):
     plain_loans, plain_rate = run_no_repayer_start("plot", seed, steps=50, margin_laplace=False)
     loans, rate = run_no_repayer_start("plot", seed, steps=50)
     assert plain_loans <= 1 and plain_rate == 0.0
-    assert loans >= 20 and rate > 0.05
+    assert keeps_lending(loans, rate)
