@@ -8,7 +8,8 @@ Rows: the project's trainer (hand-written gradients, fused Adam), the same witho
 Adam kernel, and a plain torch loop (nn.Sequential + autograd + torch.optim.Adam), all at the
 authors' budget of 100 base and 800 clone Adam steps of minibatch 32 (``plot_paper``); the
 last rows are PLOT's default (100 clone steps, its screen a second base fit; epsilon = 1 makes
-every batch train a clone), its round-1 default (no screen) and round 17's bootstrap coin.
+every batch train a clone), its round-1 default (no screen), round 17's bootstrap coin and
+rounds 20-21's leverage count.
 Features are Adult's (d = 108) when PLOT_DATA_DIR holds it, else Gaussian noise of that width.
 """
 
@@ -42,6 +43,9 @@ ROUND_1_PLOT = functools.partial(
 )
 # round 17's candidate: the coin from four bootstrap members, four more base fits per decide
 BOOTSTRAP_PLOT = functools.partial(PLOT, coin="bootstrap")
+# rounds 20 and 21's candidate: Laplace's margin over the labels like each applicant (a design of
+# the screen's hidden features), at a margin of 2 from 53 labels on
+LEVERAGE_PLOT = functools.partial(PLOT, margin_count="leverage", margin=2.0, margin_after=53)
 
 
 class PlainTorchTrainer:
@@ -145,6 +149,8 @@ def main() -> None:
          ROUND_1_PLOT),
         ("the project's, PLOT with coin=bootstrap (4 members, round 17)", fused, False,
          BOOTSTRAP_PLOT),
+        ("the project's, PLOT with the leverage count (margin 2, rounds 20-21)", fused, False,
+         LEVERAGE_PLOT),
     ]  # fmt: skip
     for name, adam_kernels, plain, policy_class in variants:
         if args.only and args.only not in name:
