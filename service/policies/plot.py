@@ -21,6 +21,11 @@ MARGIN_COUNTS = ("labels", "leverage")  # margin_count's choices
 BOOTSTRAP_TRAININGS = ("screen", "base")  # bootstrap_training's choices
 
 
+def _is_count(value: object, low: int) -> bool:
+    """Whether ``value`` is an integer of at least ``low`` (a bool is not one)."""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
 class PLOT(Policy):
     """Decide with a clone of the base model trained to be optimistic about a few rejects.
 
@@ -389,9 +394,7 @@ class PLOT(Policy):
             raise ValueError(
                 f"weight_schedule must be 'constant' or 'theorem', got {weight_schedule!r}"
             )
-        if isinstance(margin_after, bool) or not (
-            isinstance(margin_after, int) and margin_after >= 0
-        ):
+        if not _is_count(margin_after, 0):
             raise ValueError(f"margin_after must be an integer >= 0, got {margin_after!r}")
         if margin_count not in MARGIN_COUNTS:
             raise ValueError(f"margin_count must be one of {MARGIN_COUNTS}, got {margin_count!r}")
@@ -414,10 +417,7 @@ class PLOT(Policy):
             raise ValueError(f"nu must be a positive finite number or None, got {nu}")
         if not (0 <= prior < math.inf):
             raise ValueError(f"prior must be finite and >= 0, got {prior}")
-        if pseudo_draws is not None and (
-            isinstance(pseudo_draws, bool)
-            or not (isinstance(pseudo_draws, int) and pseudo_draws >= 1)
-        ):
+        if pseudo_draws is not None and not _is_count(pseudo_draws, 1):
             raise ValueError(f"pseudo_draws must be an integer >= 1 or None, got {pseudo_draws!r}")
         if not 0 <= epsilon <= 1:
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
