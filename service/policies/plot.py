@@ -179,9 +179,10 @@ class PLOT(Policy):
         is ``n`` times their mean leverage. So ``n_x`` is about ``n`` for an applicant like the
         labelled ones (above ``n`` for the most typical, so there the margin closes sooner than
         with the plain count) and a few for one unlike any: labels elsewhere cannot close the
-        margin on it. In the XOR trap a scratch probe (two seeds) found an ``n_x`` of 3-5 for the
-        unseen cluster's rejects and 30-100 for the others (docs/RESULTS.md, round 20). Costs a ``(hidden + 1)^2`` design, in
-        the checkpoint too, whatever the number of labels.
+        margin on it. In the XOR trap a scratch probe (two seeds) found an ``n_x`` of 3-5 for
+        the unseen cluster's rejects and 30-100 for the others (docs/RESULTS.md, round 20).
+        Costs a ``(hidden + 1)^2`` design, in the checkpoint too, whatever the number of
+        labels.
     margin_after
         The labels from which on the margin applies (0, the default: from the first); before,
         every base reject may be pseudo-labelled. Why: the leverage count with a tighter margin
