@@ -112,27 +112,21 @@ def test_neural_linucb_bonus_is_alpha_times_the_design_width(alpha):
     design = policy.state_dict()["design"]
     assert not torch.equal(design, torch.eye(len(design), dtype=design.dtype))
     decisions = policy.decide(X[32:])
-    phi = torch.cat(
-        [
-            policy._model.hidden_features(torch.from_numpy(X[32:])).double(),
-            torch.ones(32, 1, dtype=torch.float64),
-        ],
-        1,
-    )
+    phi = _hidden_and_constant(policy._model, torch.from_numpy(X[32:]))
     width = (phi * torch.linalg.solve(design, phi.T).T).sum(1).sqrt().numpy()
     bonus = _logit(decisions.p_decide) - _logit(decisions.p_base)
     assert bool((bonus > 0).all())
     assert np.allclose(bonus, alpha * width, atol=1e-4)
     # and the design is the float64 sum of the learnt rows' features, bit for bit
-    first = torch.cat(
-        [
-            policy._model.hidden_features(torch.from_numpy(X[32:])).double(),
-            torch.ones(32, 1, dtype=torch.float64),
-        ],
-        1,
-    )
     policy.learn(X[32:], y[32:])
-    assert torch.equal(policy.state_dict()["design"], design + first.T @ first)
+    assert torch.equal(policy.state_dict()["design"], design + phi.T @ phi)
+
+
+def _hidden_and_constant(network: MLP, X: torch.Tensor) -> torch.Tensor:
+    """The UCB designs' features ``[relu(W1^T x + b1), 1]`` in float64, written out here as
+    the reference the designs are checked against."""
+    ones = torch.ones(len(X), 1, dtype=torch.float64)
+    return torch.cat([network.hidden_features(X).double(), ones], 1)
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
@@ -1000,6 +994,13 @@ def _one_cluster_of_defaulters(**params) -> tuple[PLOT, torch.Tensor, torch.Tens
     return policy, seen[:16], unseen, arrivals
 
 
+def _candidates(policy: PLOT, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The base and screen logits of ``X`` and the rejects the coin may pseudo-label."""
+    assert policy._screen is not None
+    base_logits, screen_logits = policy._model.logits(X), policy._screen.logits(X)
+    return base_logits, screen_logits, policy._pseudo_candidates(X, base_logits, screen_logits)
+
+
 def test_the_leverage_count_is_what_the_screen_saw_near_the_applicant():
     """``n_x = df / h(x)`` over the design of the screen's hidden features, each labelled row
     at the screen's weights when its label arrived: about the 200 labels for the seen
@@ -1010,17 +1011,13 @@ def test_the_leverage_count_is_what_the_screen_saw_near_the_applicant():
     # the second group arrived at the screen's first fit, not at the base model's weights
     assert not torch.equal(arrivals[1].theta, policy._model.theta)
     assert not torch.equal(arrivals[0].theta, arrivals[1].theta)
-
-    def features(network: MLP, X: torch.Tensor) -> torch.Tensor:
-        ones = torch.ones(len(X), 1, dtype=torch.float64)
-        return torch.cat([network.hidden_features(X).double(), ones], 1)
-
     labelled = policy._buffer.labelled_X
     design = torch.eye(9, dtype=torch.float64)
     for network, rows in zip(arrivals, (labelled[:32], labelled[32:]), strict=True):
-        design += features(network, rows).T @ features(network, rows)
+        phi = _hidden_and_constant(network, rows)
+        design += phi.T @ phi
     torch.testing.assert_close(policy._leverage_design.matrix, design)
-    inverse, phi = torch.linalg.inv(design), features(policy._screen, unseen)
+    inverse, phi = torch.linalg.inv(design), _hidden_and_constant(policy._screen, unseen)
     expected = (9 - inverse.trace()) / ((phi @ inverse) * phi).sum(1)
     torch.testing.assert_close(policy._label_counts(unseen), expected)
     counts_seen, counts_unseen = policy._label_counts(seen), policy._label_counts(unseen)
@@ -1036,11 +1033,10 @@ def test_with_the_leverage_count_labels_elsewhere_cannot_close_the_margin():
     candidates = {}
     for count in ("labels", "leverage"):
         policy, seen, unseen, _ = _one_cluster_of_defaulters(margin_count=count)
-        X = torch.cat([seen, unseen])
-        assert policy._screen is not None
-        base_logits, screen_logits = policy._model.logits(X), policy._screen.logits(X)
+        base_logits, screen_logits, candidates[count] = _candidates(
+            policy, torch.cat([seen, unseen])
+        )
         assert float(base_logits.max()) < 0 and float(screen_logits.max()) < -4
-        candidates[count] = policy._pseudo_candidates(X, base_logits, screen_logits)
     assert not candidates["labels"].any()
     assert candidates["leverage"].tolist() == [False] * 16 + [True] * 16
 
@@ -1073,10 +1069,7 @@ def test_margin_after_opens_the_margin_on_every_reject_until_that_many_labels(af
     ``margin_after`` above 200 the margin does not apply yet, and every base reject is a
     candidate; from 200 on it applies."""
     policy, seen, unseen, _ = _one_cluster_of_defaulters(margin_after=after)
-    X = torch.cat([seen, unseen])
-    assert policy._screen is not None
-    base_logits, screen_logits = policy._model.logits(X), policy._screen.logits(X)
-    candidates = policy._pseudo_candidates(X, base_logits, screen_logits)
+    base_logits, _, candidates = _candidates(policy, torch.cat([seen, unseen]))
     assert bool((base_logits < 0).all())
     assert candidates.tolist() == [open_to_all] * 32
 
@@ -1084,11 +1077,10 @@ def test_margin_after_opens_the_margin_on_every_reject_until_that_many_labels(af
 def test_margin_after_opens_the_plain_margin_too():
     """The window comes before the margin, whichever margin it is."""
     policy, seen, unseen, _ = _one_cluster_of_defaulters(margin_after=201, margin_laplace=False)
-    X = torch.cat([seen, unseen])
-    assert policy._screen is not None
-    base_logits, screen_logits = policy._model.logits(X), policy._screen.logits(X)
+    _, screen_logits, candidates = _candidates(policy, torch.cat([seen, unseen]))
+    assert policy.margin is not None
     assert bool((screen_logits < -policy.margin).all())  # outside the plain margin
-    assert bool(policy._pseudo_candidates(X, base_logits, screen_logits).all())
+    assert bool(candidates.all())
 
 
 @pytest.mark.parametrize(
