@@ -227,24 +227,31 @@ def scenario(record: dict[str, Any]) -> str:
 def table(
     records: list[dict[str, Any]], stall: float | None = None, tail: float | None = None
 ) -> str:
-    """Markdown: mean ± std of reward over seeds, and the pooled pseudo-label acceptance; with
-    ``stall``, also how many seeds ended below it and the lowest seed's reward; with ``tail``
-    (a fraction ``q``), also the mean of the lowest ``ceil(q n)`` of the ``n`` seeds' rewards.
+    """Markdown: mean ± std of reward over seeds, the pooled pseudo-label acceptance, and the
+    reward the pseudo-labelled loans earned themselves (repayers lent to minus defaulters lent
+    to, per seed: the optimism's direct cost, before what its labels teach); with ``stall``,
+    also how many seeds ended below it and the lowest seed's reward; with ``tail`` (a fraction
+    ``q``), also the mean of the lowest ``ceil(q n)`` of the ``n`` seeds' rewards.
 
     >>> runs = [{"dataset": "d", "policy": "p", "seed": s, "reward": r, "accept_rate": 0.5,
     ...          "pseudo_labelled_pos": 0, "pseudo_labelled_neg": 0,
     ...          "pseudo_accept_rate_pos": None, "pseudo_accept_rate_neg": None}
     ...         for s, r in enumerate([10, -4, 7, 1])]
-    >>> table(runs, stall=0, tail=0.5).splitlines()[-1].split("|")[-4:-1]
-    [' 1 ', ' -4 (1) ', ' -2 ']
+    >>> table(runs, stall=0, tail=0.5).splitlines()[-1].split("|")[-5:-1]
+    [' - ', ' 1 ', ' -4 (1) ', ' -2 ']
+    >>> runs[0].update(pseudo_labelled_pos=10, pseudo_accept_rate_pos=0.5,
+    ...                pseudo_labelled_neg=40, pseudo_accept_rate_neg=0.25)
+    >>> table(runs).splitlines()[-1].split("|")[-5:-1]  # (5 - 10) / 4 seeds
+    [' 0.50 ', ' 0.25 ', ' 2.00 ', ' -1.2 ']
     """
     cells: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for record in records:
         cells[(record["dataset"], scenario(record), record["policy"])].append(record)
     lines = [
         "| data set | scenario | policy | seeds | reward | accept rate | pseudo-labelled y=1 / y=0 "
-        "| P(acc \\| pseudo, y=1) | P(acc \\| pseudo, y=0) | ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| P(acc \\| pseudo, y=1) | P(acc \\| pseudo, y=0) | ratio | pseudo-labelled loans' "
+        "reward per seed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     if stall is not None:
         lines = [lines[0] + f" below {stall:g} | lowest (seed) |", lines[1] + "---|---|"]
@@ -262,10 +269,11 @@ def table(
         rates = np.divide(accepted, seen, out=np.full(2, np.nan), where=seen > 0)
         ratio = rates[0] / rates[1] if seen.all() and rates[1] > 0 else np.nan
         fmt = [("-" if np.isnan(v) else f"{v:.2f}") for v in (*rates, ratio)]
+        direct = f"{(accepted[0] - accepted[1]) / len(runs):.1f}" if seen.any() else "-"
         lines.append(
             f"| {dataset} | {start} | {policy} | {len(runs)} | {reward.mean():.0f} ± "
             f"{reward.std():.0f} | {np.mean([r['accept_rate'] for r in runs]):.3f} | "
-            f"{seen[0]:.0f} / {seen[1]:.0f} | " + " | ".join(fmt) + " |"
+            f"{seen[0]:.0f} / {seen[1]:.0f} | " + " | ".join(fmt) + f" | {direct} |"
         )
         if stall is not None:
             lowest = min(runs, key=lambda r: r["reward"])
