@@ -40,8 +40,9 @@ class PLOT(Policy):
        and ``f_theta_t(x_j) < 0``, or only ``f_s_t(x_j) >= -kappa`` if ``screen_must_reject``
        is False; with ``margin_laplace``, the default, ``f >= -kappa`` reads
        ``(n sigmoid(f) + 1) / (n + 2) >= sigmoid(-kappa)`` over ``n`` labels, or the labels like
-       ``x_j`` (``margin_count``); every base reject before ``margin_after`` labels; with
-       ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
+       ``x_j`` (``margin_count``), or ``1 / (n + 2) >= sigmoid(-kappa)`` with
+       ``margin_novelty``; every base reject before ``margin_after`` labels; with ``nu`` also
+       ``f_theta_t(x_j) + nu w(x_j) >= 0``);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
 
            L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
@@ -190,7 +191,18 @@ class PLOT(Policy):
         first batch with no repayer it can stall as the plain margin did (round 10). The
         default's own margin (Laplace's rule, plain count, ``kappa = 4``) is open on every
         reject while ``n + 2 <= 1 + e^4``, up to 53 labels; ``margin_after=53`` gives another
-        margin that window but for its last label (docs/RESULTS.md, round 21).
+        margin that window but for its last label (docs/RESULTS.md, round 21), and
+        ``margin_after=54`` all of it.
+    margin_novelty
+        False (the default): Laplace's margin counts the screen's probability. True: it counts
+        only the labels, as if the screen said 0, ``1 / (n + 2) >= sigmoid(-kappa)``: a reject
+        is plausible while fewer than ``e^kappa - 1`` labels (53 at ``kappa = 4``) are like it
+        (``margin_count``), whatever the screen says of it. Why: from an incumbent's book the
+        default's pseudo-labelled loans lose about what the optimism costs against greedy with
+        the same training (docs/results/study/probe23_incumbent.md), while what the XOR trap
+        needs is the optimism on the cluster no label has reached. With the leverage count
+        this keeps the optimism there only; with the plain count it is a window of the first
+        53 labels. Needs a margin and ``margin_laplace``.
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -362,6 +374,7 @@ class PLOT(Policy):
         margin_laplace: bool = True,
         margin_count: str = "labels",
         margin_after: int = 0,
+        margin_novelty: bool = False,
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",
@@ -473,6 +486,14 @@ class PLOT(Policy):
                 "margin",
                 "margin_laplace",
             )
+        if margin_novelty and (margin is None or not margin_laplace):
+            raise ParameterError(
+                "margin_novelty counts the labels of Laplace's margin: it needs a margin and "
+                "margin_laplace",
+                "margin_novelty",
+                "margin",
+                "margin_laplace",
+            )
         super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.epsilon = epsilon
         self.weight = weight
@@ -486,6 +507,7 @@ class PLOT(Policy):
         self.margin_laplace = margin_laplace
         self.margin_count = margin_count
         self.margin_after = margin_after
+        self.margin_novelty = margin_novelty
         self.clone_weight_decay = clone_weight_decay
         self.clone_anchor = clone_anchor
         self.weight_schedule = weight_schedule
@@ -712,14 +734,16 @@ class PLOT(Policy):
         """Base rejects within the margin on the screen's logits (the base model's without a
         screen), ``f_theta_t(x) < 0`` and ``f_screen(x) >= -kappa``; with ``margin_laplace``,
         ``(n p + 1) / (n + 2) >= sigmoid(-kappa)`` for ``p = sigmoid(f_screen(x))``, ``n`` by
-        ``margin_count``; every base reject before ``margin_after`` labels."""
+        ``margin_count`` (``p = 0`` with ``margin_novelty``); every base reject before
+        ``margin_after`` labels."""
         rejects = base_logits < 0
         if self.margin is None or self._buffer.n < self.margin_after:
             return rejects
         if not self.margin_laplace:
             return rejects & (screen_logits >= -self.margin)
         n = self._label_counts(X)
-        succession = (n * torch.sigmoid(screen_logits.double()) + 1) / (n + 2)
+        p = 0.0 if self.margin_novelty else torch.sigmoid(screen_logits.double())
+        succession = (n * p + 1) / (n + 2)
         # sigmoid(-kappa) written with exp(-kappa) <= 1, which cannot overflow for any margin
         floor = math.exp(-self.margin) / (1 + math.exp(-self.margin))
         return rejects & (succession >= floor)

@@ -977,20 +977,24 @@ def test_pseudo_draws_refuses_what_it_cannot_mean(draws):
 # -- round 20: the labels like the applicant (margin_count="leverage") --------------------------
 
 
-def _one_cluster_of_defaulters(**params) -> tuple[PLOT, torch.Tensor, torch.Tensor, list[MLP]]:
+def _one_cluster_of_defaulters(
+    repaid: float = 0.0, **params
+) -> tuple[PLOT, torch.Tensor, torch.Tensor, list[MLP]]:
     """A PLOT policy that has lent to 200 applicants of one cluster, every one of whom
-    defaulted (32 labels, a fit, 168 more), a batch of that cluster and of a far one nobody has
-    seen, and the margin network as each group of labels arrived."""
+    defaulted (32 labels, a fit, 168 more; with ``repaid``, about that share repaid), a batch
+    of that cluster and of a far one nobody has seen, and the margin network as each group of
+    labels arrived."""
     rng = np.random.default_rng(4)
     seen = torch.from_numpy(rng.normal(0.0, 0.3, (200, 2)).astype(np.float32))
     unseen = torch.from_numpy(rng.normal(6.0, 0.3, (16, 2)).astype(np.float32))
+    outcomes = torch.from_numpy((rng.random(200) < repaid).astype(np.float32))
     policy = PLOT(2, seed=3, **{**SMALL, "steps": 300}, epsilon=1.0, clone_steps=5, **params)
     assert policy._screen is not None
     arrivals = []
-    for rows in (seen[:32], seen[32:]):
+    for rows, labels in ((seen[:32], outcomes[:32]), (seen[32:], outcomes[32:])):
         policy.decide(rows[:32])
         arrivals.append(policy._screen.clone())
-        policy.learn(rows, torch.zeros(len(rows)))
+        policy.learn(rows, labels)
     return policy, seen[:16], unseen, arrivals
 
 
@@ -1039,6 +1043,37 @@ def test_with_the_leverage_count_labels_elsewhere_cannot_close_the_margin():
         assert float(base_logits.max()) < 0 and float(screen_logits.max()) < -4
     assert not candidates["labels"].any()
     assert candidates["leverage"].tolist() == [False] * 16 + [True] * 16
+
+
+def test_margin_novelty_keeps_the_optimism_where_no_label_is_like_the_applicant():
+    """A quarter of the seen cluster repaid: the screen puts most of its rejects inside
+    Laplace's margin, and the leverage count pseudo-labels them. Counting the
+    screen's probability as 0 (``margin_novelty``) leaves the unseen cluster's rejects only,
+    the labels like them being few; with the plain count, 200 labels close it everywhere."""
+    candidates, screens = {}, {}
+    for name, params in {
+        "leverage": {"margin_count": "leverage"},
+        "novelty": {"margin_count": "leverage", "margin_novelty": True},
+        "plain novelty": {"margin_novelty": True},
+    }.items():
+        policy, seen, unseen, _ = _one_cluster_of_defaulters(repaid=0.25, **params)
+        base_logits, screens[name], candidates[name] = _candidates(
+            policy, torch.cat([seen, unseen])
+        )
+        assert float(base_logits.max()) < 0
+    assert float(screens["leverage"][16:].max()) < -4  # sure, and wrong to be
+    assert int(candidates["leverage"][:16].sum()) >= 8 and bool(candidates["leverage"][16:].all())
+    assert candidates["novelty"].tolist() == [False] * 16 + [True] * 16
+    assert not candidates["plain novelty"].any()
+
+
+@pytest.mark.parametrize(
+    "params", [{"margin": None}, {"margin_laplace": False}], ids=["no margin", "plain margin"]
+)
+def test_margin_novelty_refuses_a_margin_it_would_not_count_for(params):
+    with pytest.raises(ParameterError) as refused:
+        PLOT(2, margin_novelty=True, **params)
+    assert refused.value.fields[0] == "margin_novelty"
 
 
 def test_the_leverage_design_survives_a_checkpoint():
