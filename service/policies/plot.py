@@ -196,13 +196,16 @@ class PLOT(Policy):
     margin_novelty
         False (the default): Laplace's margin counts the screen's probability. True: it counts
         only the labels, as if the screen said 0, ``1 / (n + 2) >= sigmoid(-kappa)``: a reject
-        is plausible while fewer than ``e^kappa - 1`` labels (53 at ``kappa = 4``) are like it
+        is plausible while at most ``e^kappa - 1`` labels (53.6 at ``kappa = 4``) are like it
         (``margin_count``), whatever the screen says of it. Why: from an incumbent's book the
         default's pseudo-labelled loans lose about what the optimism costs against greedy with
         the same training (docs/results/study/probe23_incumbent.md), while what the XOR trap
         needs is the optimism on the cluster no label has reached. With the leverage count
-        this keeps the optimism there only; with the plain count it is a window of the first
-        53 labels. Needs a margin and ``margin_laplace``.
+        this keeps the optimism there only; with the plain count it is a window through the
+        first 53 labels. Needs a margin and ``margin_laplace``. Off by default: in round 22 (seeds
+        244-248) ``margin_count="leverage", margin_after=54`` with it gained on the three full
+        books and lost on the 3,000-row ones, and from an incumbent's book lost on MNIST,
+        where the novel applicants default (docs/RESULTS.md).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
