@@ -203,9 +203,9 @@ class PLOT(Policy):
         needs is the optimism on the cluster no label has reached. With the leverage count
         this keeps the optimism there only; with the plain count it is a window through the
         first 53 labels. Needs a margin and ``margin_laplace``. Off by default: in round 22 (seeds
-        244-248) ``margin_count="leverage", margin_after=54`` with it gained on the three full
-        books and lost on the 3,000-row ones, and from an incumbent's book lost on MNIST,
-        where the novel applicants default (docs/RESULTS.md).
+        244-248) ``margin_count="leverage", margin_after=54`` with it was ahead on the three
+        full books and behind on the 3,000-row ones (-157 in sum), and from an incumbent's
+        book behind on MNIST (docs/RESULTS.md).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
