@@ -745,8 +745,10 @@ class PLOT(Policy):
         if not self.margin_laplace:
             return rejects & (screen_logits >= -self.margin)
         n = self._label_counts(X)
-        p = 0.0 if self.margin_novelty else torch.sigmoid(screen_logits.double())
-        succession = (n * p + 1) / (n + 2)
+        if self.margin_novelty:
+            succession = 1 / (n + 2)
+        else:
+            succession = (n * torch.sigmoid(screen_logits.double()) + 1) / (n + 2)
         # sigmoid(-kappa) written with exp(-kappa) <= 1, which cannot overflow for any margin
         floor = math.exp(-self.margin) / (1 + math.exp(-self.margin))
         return rejects & (succession >= floor)

@@ -137,6 +137,7 @@ BROKEN = [
     ("plot", {"margin_count": "leverage", "margin_laplace": False}, "margin_count"),
     ("plot", {"margin_count": "leverage", "margin": None}, "margin_count"),
     ("plot", {"margin_novelty": "yes"}, "margin_novelty"),
+    ("plot", {"margin_novelty": 1}, "margin_novelty"),
     ("plot", {"margin_novelty": True, "margin_laplace": False}, "margin_novelty"),
     ("plot", {"margin_novelty": True, "margin": None}, "margin_novelty"),
     ("plot", {"margin_after": -1}, "margin_after"),

@@ -1067,6 +1067,23 @@ def test_margin_novelty_keeps_the_optimism_where_no_label_is_like_the_applicant(
     assert not candidates["plain novelty"].any()
 
 
+def test_margin_novelty_with_the_plain_count_is_open_through_53_labels():
+    """With the plain count the screen no longer matters: every base reject is plausible while
+    ``n + 2 <= 1 + e^4`` (through 53 labels, all defaults here) and none from 54 on."""
+    rng = np.random.default_rng(4)
+    X = torch.from_numpy(rng.normal(0.0, 0.3, (60, 2)).astype(np.float32))
+    opened = []
+    for n in (53, 54):
+        policy = PLOT(2, seed=3, **{**SMALL, "steps": 50}, epsilon=1.0, margin_novelty=True)
+        policy.decide(X[:n])
+        policy.learn(X[:n], torch.zeros(n))
+        policy.decide(X[:1])  # the fit on the n labels, which _candidates reads
+        base_logits, _, candidates = _candidates(policy, X)
+        assert bool((base_logits < 0).all())
+        opened.append(candidates.tolist())
+    assert opened == [[True] * 60, [False] * 60]
+
+
 @pytest.mark.parametrize(
     "params", [{"margin": None}, {"margin_laplace": False}], ids=["no margin", "plain margin"]
 )
