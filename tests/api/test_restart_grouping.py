@@ -37,6 +37,12 @@ def _next_decide(client, rng: np.random.Generator) -> list[float]:
         ("neuralucb", {}, "z_diag"),
         ("neural_linucb", {}, "design"),
         ("plot", {"margin_count": "leverage"}, "leverage_design"),
+        # round 22's candidate: created and decided over HTTP, restarted from the database
+        (
+            "plot",
+            {"margin_count": "leverage", "margin_novelty": True, "margin_after": 54},
+            "leverage_design",
+        ),
     ],
 )
 def test_reload_learns_late_outcomes_in_their_feedback_groups(
