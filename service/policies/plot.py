@@ -481,22 +481,17 @@ class PLOT(Policy):
                 "l2_candidates",
                 "weight_decay",
             )
-        if margin_count == "leverage" and (margin is None or not margin_laplace):
-            raise ParameterError(
-                "margin_count='leverage' counts the labels of Laplace's margin: it needs a "
-                "margin and margin_laplace",
-                "margin_count",
-                "margin",
-                "margin_laplace",
-            )
-        if margin_novelty and (margin is None or not margin_laplace):
-            raise ParameterError(
-                "margin_novelty counts the labels of Laplace's margin: it needs a margin and "
-                "margin_laplace",
-                "margin_novelty",
-                "margin",
-                "margin_laplace",
-            )
+        # the options that change how Laplace's margin counts mean nothing without it
+        counting = {"margin_count": margin_count == "leverage", "margin_novelty": margin_novelty}
+        for name, used in counting.items():
+            if used and (margin is None or not margin_laplace):
+                raise ParameterError(
+                    f"{name} changes how Laplace's margin counts: it needs a margin and "
+                    "margin_laplace",
+                    name,
+                    "margin",
+                    "margin_laplace",
+                )
         super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.epsilon = epsilon
         self.weight = weight
