@@ -74,3 +74,14 @@ class RecordingClient:
 
     def import_history(self, X: np.ndarray, y: np.ndarray) -> None:
         self.client.import_history(X, y)
+
+    def late_repayer_rate(self, y: np.ndarray, schedule: list[np.ndarray]) -> float:
+        """The share of repayers lent to over the last third of the batches of ``schedule``
+        (the rows of ``y`` each batch drew; 0 if none came): whether a policy ended up lending
+        to those it should."""
+        batches = len(schedule)
+        last_third = range(batches - batches // 3, batches)
+        repayer_accepts = np.concatenate(
+            [self.decisions[t].accept[y[schedule[t]] == 1] for t in last_third]
+        )
+        return float(repayer_accepts.mean()) if len(repayer_accepts) else 0.0

@@ -18,7 +18,6 @@ from simulator.baseline import Baseline
 from simulator.clients import LocalClient, RecordingClient
 from simulator.datasets import Dataset
 from simulator.protocol import Episode, run_episode
-from simulator.xor_figure import late_repayer_rate
 
 
 def keeps_lending(loans: int, rate: float) -> bool:
@@ -48,4 +47,4 @@ def run_no_repayer_start(
     baseline = Baseline(accept=y == 1, accuracy=1.0)
     run_episode(client, dataset, baseline, Episode(batches, 32, seed), schedule=schedule)
     loans = sum(int(client.decisions[t].accept.sum()) for t in range(1, batches))
-    return loans, late_repayer_rate(client, y, schedule)
+    return loans, client.late_repayer_rate(y, schedule)

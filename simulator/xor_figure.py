@@ -69,18 +69,7 @@ def run_trap(
 
     episode = Episode(batches, batch, seed)
     record = run_episode(client, dataset, baseline, episode, on_batch=snapshot, schedule=schedule)
-    return record, policy, frames, late_repayer_rate(client, dataset.y, schedule)
-
-
-def late_repayer_rate(client: RecordingClient, y: np.ndarray, schedule: list[np.ndarray]) -> float:
-    """The share of repayers lent to over the last third of the batches of ``schedule`` (0 if
-    none came): whether a policy ended up lending to those it should."""
-    batches = len(schedule)
-    last_third = range(batches - batches // 3, batches)
-    repayer_accepts = np.concatenate(
-        [client.decisions[t].accept[y[schedule[t]] == 1] for t in last_third]
-    )
-    return float(repayer_accepts.mean()) if len(repayer_accepts) else 0.0
+    return record, policy, frames, client.late_repayer_rate(dataset.y, schedule)
 
 
 def _grid(n: int = 120) -> np.ndarray:
