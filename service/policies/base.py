@@ -123,6 +123,49 @@ def post_process(decisions: Decisions, config: PostProcessing) -> Decisions:
     return limit_exploration(decisions, config.max_exploratory)
 
 
+def checked_rows(X: np.ndarray | torch.Tensor, n_features: int) -> torch.Tensor:
+    """``X`` as float32 rows of ``n_features`` finite numbers, or a ValueError saying what is
+    wrong. Why the finiteness: one NaN or infinity learnt makes every later fit's weights NaN,
+    and the policy's decisions meaningless from then on, with no error anywhere (the API refuses
+    such a number; this guards a policy used in process).
+
+    >>> checked_rows([[1.0, float("nan")]], 2)
+    Traceback (most recent call last):
+    ...
+    ValueError: row 0 holds a non-finite number (NaN or infinity) in column 1
+    """
+    rows = torch.as_tensor(X, dtype=torch.float32)
+    if rows.ndim != 2 or rows.shape[1] != n_features:
+        raise ValueError(f"expected shape (n, {n_features}), got {tuple(rows.shape)}")
+    finite = torch.isfinite(rows)
+    if not bool(finite.all()):
+        row, column = (int(i) for i in (~finite).nonzero()[0])
+        raise ValueError(
+            f"row {row} holds a non-finite number (NaN or infinity) in column {column}"
+        )
+    return rows
+
+
+def checked_labels(y: np.ndarray | torch.Tensor | Sequence[float], n_rows: int) -> torch.Tensor:
+    """``y`` as ``n_rows`` float32 labels in {0, 1}, or a ValueError. Why: a label of another
+    length would be broadcast over the rows (one label for a whole batch), and a value
+    besides 0 and 1 is no outcome the loss can learn.
+
+    >>> checked_labels([1, 0, True], 3).tolist()
+    [1.0, 0.0, 1.0]
+    >>> checked_labels([1], 2)
+    Traceback (most recent call last):
+    ...
+    ValueError: 2 rows but 1 labels
+    """
+    labels = torch.as_tensor(np.asarray(y, dtype=np.float32)).reshape(-1)
+    if len(labels) != n_rows:
+        raise ValueError(f"{n_rows} rows but {len(labels)} labels")
+    if not bool(((labels == 0) | (labels == 1)).all()):
+        raise ValueError(f"labels must be 0 or 1 (1 = repaid), got {sorted(set(labels.tolist()))}")
+    return labels
+
+
 class Policy(ABC):
     """Base class: a base MLP trained on the labelled buffer, then ``_decide`` on top of it.
 
@@ -220,7 +263,7 @@ class Policy(ABC):
         """Add outcomes of accepted applicants (``y = 1`` repaid); they count from the next
         ``decide`` on. Outcomes may come late and in any order."""
         X = self._as_features(X)
-        self._buffer.append(X, y)
+        self._buffer.append(X, checked_labels(y, len(X)))
         self._on_learn(X)
 
     def restore_labelled(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
@@ -230,7 +273,8 @@ class Policy(ABC):
         learnt after it through ``learn``, in their original order, which rebuilds exactly the
         state of a policy that never stopped.
         """
-        self._buffer.append(self._as_features(X), y)
+        X = self._as_features(X)
+        self._buffer.append(X, checked_labels(y, len(X)))
 
     @property
     def model_version(self) -> int:
@@ -307,10 +351,7 @@ class Policy(ABC):
         self._load_extra_state(state)
 
     def _as_features(self, X: np.ndarray | torch.Tensor) -> torch.Tensor:
-        X = torch.as_tensor(X, dtype=torch.float32)
-        if X.ndim != 2 or X.shape[1] != self.n_features:
-            raise ValueError(f"expected shape (n, {self.n_features}), got {tuple(X.shape)}")
-        return X
+        return checked_rows(X, self.n_features)
 
     def __repr__(self) -> str:
         params = ", ".join(f"{k}={v!r}" for k, v in self.hyper_parameters().items())

@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from service.policies.base import Decisions, Policy
+from service.policies.base import Decisions, Policy, checked_labels, checked_rows
 
 ACCEPT, REJECT = 0, 1
 _NAMESPACES = {"s", "a"}  # shared (applicant) and action
@@ -177,9 +177,7 @@ class VWPolicy(Policy):
     def learn(self, X: Any, y: Any) -> None:
         """Learn the outcomes (``y = 1`` repaid) of accepted applicants, in any order."""
         rows = self._as_rows(X)
-        labels = np.asarray(y).reshape(-1)
-        if len(labels) != len(rows):
-            raise ValueError(f"{len(rows)} rows but {len(labels)} labels")
+        labels = checked_labels(y, len(rows)).numpy()
         for row, label in zip(rows, labels, strict=True):
             waiting = self._pending.get(row.tobytes())
             propensity = waiting.popleft() if waiting else 1.0
@@ -251,7 +249,4 @@ class VWPolicy(Policy):
         self._n_updates += 1
 
     def _as_rows(self, X: Any) -> np.ndarray:
-        rows = np.ascontiguousarray(np.asarray(X, dtype=np.float32))
-        if rows.ndim != 2 or rows.shape[1] != self.n_features:
-            raise ValueError(f"expected shape (n, {self.n_features}), got {rows.shape}")
-        return rows
+        return np.ascontiguousarray(checked_rows(X, self.n_features).numpy())

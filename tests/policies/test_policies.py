@@ -52,6 +52,36 @@ def test_learning_moves_the_model(algorithm, two_blobs):
     assert not np.allclose(before, policy.predict_proba(X[:50]))
 
 
+BAD_CALLS = {
+    "decide, a NaN": ("decide", float("nan"), None, "non-finite number"),
+    "learn, an infinity": ("learn", float("inf"), [1, 0, 1, 0], "non-finite number"),
+    "learn, one label for four rows": ("learn", None, [1], "4 rows but 1 labels"),
+    "learn, a label of 2": ("learn", None, [1, 0, 2, 0], "must be 0 or 1"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CALLS))
+@pytest.mark.parametrize("algorithm", sorted(POLICIES))
+def test_a_bad_row_or_label_is_refused_and_changes_nothing(algorithm, case, two_blobs):
+    """In process as over the API: a non-finite number, or labels that do not match the rows
+    one for one in {0, 1}, raise a ValueError saying so, and the policy goes on as its twin
+    that never got the call (one NaN learnt would make every later fit NaN)."""
+    X, y = two_blobs
+    method, poison, labels, message = BAD_CALLS[case]
+    twin, policy = (
+        make_policy(algorithm, 3, seed=3, **SMALL_BY_ALGORITHM[algorithm]) for _ in "ab"
+    )
+    for p in (twin, policy):
+        play(p, X, y, 3)
+    rows = X[:4].copy()
+    if poison is not None:
+        rows[2, 1] = poison
+    with pytest.raises(ValueError, match=message):
+        policy.decide(rows) if method == "decide" else policy.learn(rows, labels)
+    after, expected = play(policy, X, y, 2, seed=1), play(twin, X, y, 2, seed=1)
+    assert all(np.array_equal(a.p_decide, b.p_decide) for a, b in zip(after, expected, strict=True))
+
+
 @pytest.mark.parametrize("margin", [None, 0.5])
 def test_pseudo_set_is_coin_and_base_rejects(margin, two_blobs):
     """Coin-selected base rejects, within ``margin`` of the boundary in logit space if set."""
