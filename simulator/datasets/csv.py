@@ -32,6 +32,10 @@ _GROUPED = {
     ",": r"^([+-]?\d{1,3}(?:,\d{3})+)(\.\d+)?$",
     ".": r"^([+-]?\d{1,3}(?:\.\d{3})+)(,\d+)?$",
 }
+# A date written year first (ISO 8601's order, "-" or "/"), with an optional time of day: read
+# as days since 1970-01-01. Day and month first ("03/04/2021") is ambiguous: left as text.
+_YEAR_FIRST_DATE = r"^\d{4}([-/])\d{2}\1\d{2}(?:[T ]\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?)?$"
+_DAY_OR_MONTH_FIRST_DATE = r"^\d{1,2}([/.-])\d{1,2}\1\d{2}(?:\d{2})?$"
 
 
 def load_csv(
@@ -49,7 +53,8 @@ def load_csv(
     ``label`` value, as text and stripped, equals ``positive``. Features: every other column
     not in ``drop``; columns of numbers (of a numeric dtype, or text whose every value is a
     number as exports decorate it: ``"13.5%"``, ``"$1,200"``, ``"?"`` for missing; see
-    :func:`decorated_numbers`) are standardised (missing or infinite -> the column mean, i.e.
+    :func:`decorated_numbers`; or a date written year first, as days: see
+    :func:`year_first_days`) are standardised (missing or infinite -> the column mean, i.e.
     0), all others are categorical, one-hot in sorted category order
     (missing -> category ``"missing"``), each keeping ``missing`` and its 32 most frequent
     categories seen twice or more, with one ``(other)`` indicator for the rest. Numerics come
@@ -106,8 +111,18 @@ def load_csv(
     for column in features:
         if not is_numeric_dtype(table[column]):
             numbers = decorated_numbers(table[column], separator)
+            if numbers is None:
+                numbers = year_first_days(table[column])
             if numbers is not None:
                 table[column] = numbers
+            elif _all_match(table[column], _DAY_OR_MONTH_FIRST_DATE):
+                warnings.warn(
+                    f"{path}: column {column!r} holds dates with the day and the month in an "
+                    f"order the file does not say ({table[column].dropna().iloc[0]!r}), so it "
+                    "is read as text; write them year first (2021-04-03) to have them read as "
+                    "dates",
+                    stacklevel=2,
+                )
     numeric = [column for column in features if is_numeric_dtype(table[column])]
     categorical = [column for column in features if column not in numeric]
 
@@ -154,9 +169,7 @@ def decorated_numbers(column: pd.Series, separator: str) -> pd.Series | None:
     >>> decorated_numbers(pd.Series(["36 months", "60 months"]), ",") is None
     True
     """
-    codes, distinct = pd.factorize(column)  # missing values: code -1
-    text = pd.Series(distinct, dtype="string").str.strip()
-    text = text.mask(text.isin(CSV_MISSING_TOKENS) | (text == ""))
+    codes, text = _distinct_values(column)
     text = text.str.replace(_PARENTHESES, r"-\1", regex=True)
     text = text.str.replace(_CURRENCY, r"\1", regex=True).str.replace(_PERCENT, "", regex=True)
     decimal_comma = separator == ";" and bool(text.str.contains(",", regex=False).any())
@@ -169,9 +182,63 @@ def decorated_numbers(column: pd.Series, separator: str) -> pd.Series | None:
     numbers = pd.to_numeric(text, errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
     if not np.isfinite(numbers).any() or bool((np.isnan(numbers) & text.notna().to_numpy()).any()):
         return None
+    return _per_row(numbers, codes, column.index)
+
+
+def year_first_days(column: pd.Series) -> pd.Series | None:
+    """The column as days since 1970-01-01 if every value is a date written year first, else
+    None.
+
+    A value is ``YYYY-MM-DD`` or ``YYYY/MM/DD``, optionally with a time of day (``T`` or a
+    space, then ``HH:MM``, seconds optional), which counts as a fraction of a day; missing as
+    in :func:`decorated_numbers`. A date that does not exist (``2021-02-30``) leaves the column
+    text. Why: an application date read as text would be one-hot encoded, 32 of its many days
+    kept, and its order lost; as days it is a number like any other (time of day included),
+    which a replay in file order can also extrapolate. Day or month first (``03/04/2021``)
+    cannot be read safely, and :func:`load_csv` warns instead.
+
+    >>> year_first_days(pd.Series(["1970-01-02", "1970/01/01 12:00", "?", None])).tolist()
+    [1.0, 0.5, nan, nan]
+    >>> year_first_days(pd.Series(["2021-02-30"])) is None  # no such day
+    True
+    >>> year_first_days(pd.Series(["03/04/2021"])) is None
+    True
+    """
+    codes, text = _distinct_values(column)
+    given = text.notna().to_numpy()
+    if not given.any() or not bool(text[given].str.fullmatch(_YEAR_FIRST_DATE).all()):
+        return None
+    stamps = pd.to_datetime(
+        text.str.replace("/", "-", regex=False), format="ISO8601", errors="coerce"
+    )
+    days = ((stamps - pd.Timestamp(0)) / pd.Timedelta(days=1)).to_numpy(
+        dtype=np.float64, na_value=np.nan
+    )
+    if bool(np.isnan(days[given]).any()):
+        return None
+    return _per_row(days, codes, column.index)
+
+
+def _distinct_values(column: pd.Series) -> tuple[np.ndarray, pd.Series]:
+    """Each row's code and the column's distinct values, stripped, ``"?"``, ``"-"`` and blank
+    as missing: a parser reads each distinct value once."""
+    codes, distinct = pd.factorize(column)  # missing values: code -1
+    text = pd.Series(distinct, dtype="string").str.strip()
+    return codes, text.mask(text.isin(CSV_MISSING_TOKENS) | (text == ""))
+
+
+def _per_row(parsed: np.ndarray, codes: np.ndarray, index: pd.Index) -> pd.Series:
+    """The distinct values' parsed numbers spread back over the rows (missing: NaN)."""
     values = np.full(len(codes), np.nan)
-    values[codes >= 0] = numbers[codes[codes >= 0]]
-    return pd.Series(values, index=column.index)
+    values[codes >= 0] = parsed[codes[codes >= 0]]
+    return pd.Series(values, index=index)
+
+
+def _all_match(column: pd.Series, pattern: str) -> bool:
+    """Whether the column has a value and every value, stripped, matches ``pattern``."""
+    _, text = _distinct_values(column)
+    given = text.dropna()
+    return bool(len(given)) and bool(given.str.fullmatch(pattern).all())
 
 
 def read_table(path: Path, label: str) -> tuple[pd.DataFrame, str]:

@@ -374,3 +374,27 @@ def test_csv_reads_numbers_as_exports_decorate_them(tmp_path: Path) -> None:
         "grade=10%",
         "grade=A",
     ]
+
+
+def test_csv_reads_year_first_dates_as_days_and_warns_of_day_or_month_first(
+    tmp_path: Path,
+) -> None:
+    """An application date written year first is a number, days (a time of day a fraction of
+    one), standardised, its order kept; a date that does not exist leaves the column text; day
+    or month first stays text, with a warning that says so."""
+    path = tmp_path / "book.csv"
+    path.write_text(
+        "applied,opened,signed,paid\n"
+        "2021-01-01,2021-02-28,03/04/2021,1\n"
+        "2021/01/03,2021-02-30,04/03/2021,0\n"
+        "2021-01-02T12:00,2021-02-28,03/04/2021,1\n"
+        "?,2021-03-01,05/04/2021,0\n"
+    )
+    with pytest.warns(UserWarning, match="'signed' holds dates .* read as text"):
+        loaded = load_dataset(f"csv:{path}", label="paid", positive="1")
+    assert loaded.feature_names[0] == "applied"
+    assert not any(name.startswith("applied=") for name in loaded.feature_names)
+    assert any(name.startswith("opened=") for name in loaded.feature_names)
+    assert any(name.startswith("signed=") for name in loaded.feature_names)
+    known = np.array([0.0, 2.0, 1.5, 7 / 6])  # days after the first; missing: the mean
+    np.testing.assert_allclose(loaded.X[:, 0], (known - known.mean()) / known.std(), rtol=1e-5)
