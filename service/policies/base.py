@@ -124,32 +124,75 @@ def post_process(decisions: Decisions, config: PostProcessing) -> Decisions:
 
 
 def checked_rows(X: np.ndarray | torch.Tensor, n_features: int) -> torch.Tensor:
-    """``X`` as float32 rows of ``n_features`` finite numbers, or a ValueError saying what is
-    wrong. Why the finiteness: one NaN or infinity learnt makes every later fit's weights NaN,
-    and the policy's decisions meaningless from then on, with no error anywhere (the API refuses
-    such a number; this guards a policy used in process).
+    """The rows a policy decides or learns, checked.
+
+    Why the finiteness: one NaN or infinity learnt makes every later fit's weights NaN, and the
+    policy's decisions meaningless from then on, with no error anywhere (the API refuses such a
+    number; this guards a policy used in process).
+
+    Parameters
+    ----------
+    X
+        ``(n, n_features)`` numbers: an array (any strides, a DataFrame's values), a tensor or
+        nested sequences.
+    n_features
+        The policy's input width.
+
+    Returns
+    -------
+    rows
+        float32, ``(n, n_features)``; shares ``X``'s memory where it already is one.
+
+    Raises
+    ------
+    ValueError
+        For another shape, or a number that is not finite in float32 (NaN, an infinity, or
+        beyond float32's range), naming its row and column.
 
     >>> checked_rows([[1.0, float("nan")]], 2)
     Traceback (most recent call last):
     ...
-    ValueError: row 0 holds a non-finite number (NaN or infinity) in column 1
+    ValueError: row 0, column 1: not a finite float32 (NaN, an infinity, or beyond 3.4e+38)
     """
-    rows = torch.as_tensor(X, dtype=torch.float32)
+    if isinstance(X, torch.Tensor):
+        rows = X.detach().to(torch.float32)
+    else:  # torch cannot view negative strides; a DataFrame is read as its values
+        array = np.ascontiguousarray(np.asarray(X, dtype=np.float32))
+        rows = torch.from_numpy(array if array.flags.writeable else array.copy())
     if rows.ndim != 2 or rows.shape[1] != n_features:
         raise ValueError(f"expected shape (n, {n_features}), got {tuple(rows.shape)}")
     finite = torch.isfinite(rows)
     if not bool(finite.all()):
         row, column = (int(i) for i in (~finite).nonzero()[0])
         raise ValueError(
-            f"row {row} holds a non-finite number (NaN or infinity) in column {column}"
+            f"row {row}, column {column}: not a finite float32 (NaN, an infinity, or beyond "
+            f"{float(torch.finfo(torch.float32).max):.1e})"
         )
     return rows
 
 
 def checked_labels(y: np.ndarray | torch.Tensor | Sequence[float], n_rows: int) -> torch.Tensor:
-    """``y`` as ``n_rows`` float32 labels in {0, 1}, or a ValueError. Why: a label of another
-    length would be broadcast over the rows (one label for a whole batch), and a value
-    besides 0 and 1 is no outcome the loss can learn.
+    """The outcomes a policy learns, checked: one 0 or 1 (1 = repaid) per row.
+
+    Why: a label of another length would be broadcast over the rows (one label for a whole
+    batch), and a value besides 0 and 1 is no outcome the loss can learn.
+
+    Parameters
+    ----------
+    y
+        One label per row (bools, integers or floats); a scalar for one row.
+    n_rows
+        How many rows they go with.
+
+    Returns
+    -------
+    labels
+        float32, ``(n_rows,)``.
+
+    Raises
+    ------
+    ValueError
+        For another count or shape, or a value besides 0 and 1 (the first few named).
 
     >>> checked_labels([1, 0, True], 3).tolist()
     [1.0, 0.0, 1.0]
@@ -158,11 +201,16 @@ def checked_labels(y: np.ndarray | torch.Tensor | Sequence[float], n_rows: int) 
     ...
     ValueError: 2 rows but 1 labels
     """
-    labels = torch.as_tensor(np.asarray(y, dtype=np.float32)).reshape(-1)
+    values = np.asarray(y.detach() if isinstance(y, torch.Tensor) else y, dtype=np.float32)
+    if values.ndim > 1:
+        raise ValueError(f"labels must be one per row, got shape {values.shape}")
+    labels = torch.from_numpy(values.reshape(-1))
     if len(labels) != n_rows:
         raise ValueError(f"{n_rows} rows but {len(labels)} labels")
-    if not bool(((labels == 0) | (labels == 1)).all()):
-        raise ValueError(f"labels must be 0 or 1 (1 = repaid), got {sorted(set(labels.tolist()))}")
+    bad = ~((labels == 0) | (labels == 1))
+    if bool(bad.any()):
+        shown = ", ".join(f"{v:g}" for v in labels[bad][:5].tolist())
+        raise ValueError(f"labels must be 0 or 1 (1 = repaid), got {shown} among them")
     return labels
 
 

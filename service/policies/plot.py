@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from service.policies.base import Decisions, Policy
+from service.policies.base import Decisions, Policy, checked_labels
 from service.policies.design import HiddenDesign
 from service.policies.errors import ParameterError
 from service.policies.network import MLP
@@ -653,8 +653,9 @@ class PLOT(Policy):
             self._clone_trainer = self._candidate_trainers[self._selected]
 
     def learn(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
+        # checked before any of the state below moves: a refused call changes nothing
         features = self._as_features(X)
-        labels = torch.as_tensor(y, dtype=torch.float64).reshape(-1)
+        labels = checked_labels(y, len(features)).double()
         if self.loss_budget is not None:
             self._book_outcomes(features, labels)
         if self.l2_candidates > 1 and self._version > 0:
@@ -668,7 +669,7 @@ class PLOT(Policy):
                 else:  # minus the reward of lending iff the candidate's logit is >= 0
                     loss = -((logits >= 0) * (2 * labels - 1)).sum()
                 self._l2_loss[k] += loss
-        super().learn(features, y)
+        super().learn(features, labels)
 
     def _book_outcomes(self, X: torch.Tensor, y: torch.Tensor) -> None:
         """Add the outcomes' rewards to ``E_t`` (the base model rejects them) or to ``G_t``

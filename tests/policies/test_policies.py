@@ -9,7 +9,15 @@ import pytest
 import torch
 from policy_helpers import SMALL, SMALL_BY_ALGORITHM, play_batches
 
-from service.policies import PLOT, POLICIES, Decisions, limit_exploration, make_policy
+from service.policies import (
+    ALGORITHMS,
+    PEERS,
+    PLOT,
+    POLICIES,
+    Decisions,
+    limit_exploration,
+    make_policy,
+)
 from service.policies.egreedy import EpsilonGreedy
 
 
@@ -52,34 +60,87 @@ def test_learning_moves_the_model(algorithm, two_blobs):
     assert not np.allclose(before, policy.predict_proba(X[:50]))
 
 
+# (method, the cell poisoned and with what, labels, the refusal's words)
 BAD_CALLS = {
-    "decide, a NaN": ("decide", float("nan"), None, "non-finite number"),
-    "learn, an infinity": ("learn", float("inf"), [1, 0, 1, 0], "non-finite number"),
+    "decide, a NaN": ("decide", (2, 1, float("nan")), None, "not a finite float32"),
+    "decide, beyond float32": ("decide", (3, 0, 1e39), None, "not a finite float32"),
+    "learn, an infinity": ("learn", (0, 0, float("inf")), [1, 0, 1, 0], "not a finite float32"),
     "learn, one label for four rows": ("learn", None, [1], "4 rows but 1 labels"),
     "learn, a label of 2": ("learn", None, [1, 0, 2, 0], "must be 0 or 1"),
+    "learn, a label of 0.5": ("learn", None, [1, 0.5, 1, 0], "must be 0 or 1"),
+    "learn, a NaN label": ("learn", None, [1, 0, float("nan"), 0], "must be 0 or 1"),
+    "restore, a NaN": ("restore_labelled", (1, 2, float("nan")), [1, 0, 1, 0], "not a finite"),
+    "restore, a label of 2": ("restore_labelled", None, [2, 0, 1, 0], "must be 0 or 1"),
+}
+# every algorithm, and PLOT with the options whose learn keeps state of its own
+REFUSING = {name: SMALL_BY_ALGORITHM.get(name, {}) for name in ALGORITHMS} | {
+    "plot:loss_budget": {**SMALL_BY_ALGORITHM["plot"], "loss_budget": 0.1},
+    "plot:l2_candidates": {**SMALL_BY_ALGORITHM["plot"], "l2_candidates": 2},
 }
 
 
+def same_state(a, b) -> bool:
+    """Whether two checkpoints (``state_dict``) hold the same values."""
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same_state(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple):
+        return len(a) == len(b) and all(same_state(x, z) for x, z in zip(a, b, strict=True))
+    if isinstance(a, torch.Tensor):
+        return torch.equal(a, b)
+    return bool(np.all(a == b)) if isinstance(a, np.ndarray) else a == b
+
+
 @pytest.mark.parametrize("case", sorted(BAD_CALLS))
-@pytest.mark.parametrize("algorithm", sorted(POLICIES))
-def test_a_bad_row_or_label_is_refused_and_changes_nothing(algorithm, case, two_blobs):
-    """In process as over the API: a non-finite number, or labels that do not match the rows
-    one for one in {0, 1}, raise a ValueError saying so, and the policy goes on as its twin
-    that never got the call (one NaN learnt would make every later fit NaN)."""
+@pytest.mark.parametrize("spec", sorted(REFUSING))
+def test_a_bad_row_or_label_is_refused_and_changes_nothing(spec, case, two_blobs):
+    """In process as over the API: a number that is not finite in float32, or labels that are
+    not one 0 or 1 per row, raise a ValueError saying so, and the policy's state is its twin's
+    that never got the call, as are its later decisions (one NaN learnt would make every later
+    fit NaN; one label would be spread over a batch)."""
     X, y = two_blobs
+    algorithm = spec.split(":")[0]
     method, poison, labels, message = BAD_CALLS[case]
-    twin, policy = (
-        make_policy(algorithm, 3, seed=3, **SMALL_BY_ALGORITHM[algorithm]) for _ in "ab"
-    )
+    if method == "restore_labelled" and algorithm in PEERS:
+        pytest.skip("the vw_* policies have no checkpoint to restore rows into")
+    twin, policy = (make_policy(algorithm, 3, seed=3, **REFUSING[spec]) for _ in "ab")
     for p in (twin, policy):
         play(p, X, y, 3)
-    rows = X[:4].copy()
+    rows = X[:4].astype(np.float64)
     if poison is not None:
-        rows[2, 1] = poison
+        row, column, value = poison
+        rows[row, column] = value
     with pytest.raises(ValueError, match=message):
-        policy.decide(rows) if method == "decide" else policy.learn(rows, labels)
+        if method == "decide":
+            policy.decide(rows)
+        else:
+            getattr(policy, method)(rows, labels)
+    if algorithm not in PEERS:
+        assert same_state(policy.state_dict(), twin.state_dict())
+        assert policy._buffer.n == twin._buffer.n
     after, expected = play(policy, X, y, 2, seed=1), play(twin, X, y, 2, seed=1)
     assert all(np.array_equal(a.p_decide, b.p_decide) for a, b in zip(after, expected, strict=True))
+
+
+def test_rows_of_any_layout_are_read_as_their_values(two_blobs):
+    """A reversed view (negative strides), a read-only array and a float64 copy decide as the
+    plain float32 rows do, for the MLP policies and VW's alike."""
+    X, y = two_blobs
+    rows = np.ascontiguousarray(X[:8][::-1])
+    frozen = rows.copy()
+    frozen.flags.writeable = False
+    for algorithm in ("plot", "vw_squarecb"):
+        layouts = {
+            "plain": rows,
+            "reversed view": X[:8][::-1],
+            "read-only": frozen,
+            "float64": rows.astype(np.float64),
+        }
+        decided = {}
+        for layout, given in layouts.items():
+            policy = make_policy(algorithm, 3, seed=3, **REFUSING[algorithm])
+            play(policy, X, y, 2)
+            decided[layout] = policy.decide(given).p_decide
+        assert all(np.array_equal(p, decided["plain"]) for p in decided.values()), algorithm
 
 
 @pytest.mark.parametrize("margin", [None, 0.5])
