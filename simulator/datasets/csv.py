@@ -35,7 +35,8 @@ _GROUPED = {
 # A date written year first (ISO 8601's order, "-" or "/"), with an optional time of day: read
 # as days since 1970-01-01. Day and month first ("03/04/2021") is ambiguous: left as text.
 _YEAR_FIRST_DATE = r"^\d{4}([-/])\d{2}\1\d{2}(?:[T ]\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?)?$"
-_DAY_OR_MONTH_FIRST_DATE = r"^\d{1,2}([/.-])\d{1,2}\1\d{2}(?:\d{2})?$"
+# Day and month first, either order possible: both at most 12 ("03/04/2021", "3.4.21").
+_DAY_OR_MONTH_FIRST_DATE = r"^(?:0?[1-9]|1[0-2])([/.-])(?:0?[1-9]|1[0-2])\1(?:\d{2}|\d{4})$"
 
 
 def load_csv(
@@ -115,12 +116,11 @@ def load_csv(
                 numbers = year_first_days(table[column])
             if numbers is not None:
                 table[column] = numbers
-            elif _all_match(table[column], _DAY_OR_MONTH_FIRST_DATE):
+            elif (example := _ambiguous_date(table[column])) is not None:
                 warnings.warn(
-                    f"{path}: column {column!r} holds dates with the day and the month in an "
-                    f"order the file does not say ({table[column].dropna().iloc[0]!r}), so it "
-                    "is read as text; write them year first (2021-04-03) to have them read as "
-                    "dates",
+                    f"{path}: column {column!r} looks like dates written day or month first "
+                    f"({example!r}, which could be either), so it is read as text; write them "
+                    "year first (2021-04-03) to have them read as dates",
                     stacklevel=2,
                 )
     numeric = [column for column in features if is_numeric_dtype(table[column])]
@@ -199,6 +199,10 @@ def year_first_days(column: pd.Series) -> pd.Series | None:
 
     >>> year_first_days(pd.Series(["1970-01-02", "1970/01/01 12:00", "?", None])).tolist()
     [1.0, 0.5, nan, nan]
+    >>> year_first_days(pd.Series(["9999-12-31", "0001-01-01T00:00:00.5"])).round(3).tolist()
+    [2932896.0, -719162.0]
+    >>> year_first_days(pd.Series(["?", "-"])) is None  # no date at all
+    True
     >>> year_first_days(pd.Series(["2021-02-30"])) is None  # no such day
     True
     >>> year_first_days(pd.Series(["03/04/2021"])) is None
@@ -211,9 +215,10 @@ def year_first_days(column: pd.Series) -> pd.Series | None:
     stamps = pd.to_datetime(
         text.str.replace("/", "-", regex=False), format="ISO8601", errors="coerce"
     )
-    days = ((stamps - pd.Timestamp(0)) / pd.Timedelta(days=1)).to_numpy(
-        dtype=np.float64, na_value=np.nan
-    )
+    # in microseconds, which span years 1-9999 (a "9999-12-31" no-end date included), where
+    # nanoseconds stop at 2262
+    moments = stamps.to_numpy(dtype="datetime64[us]", na_value=np.datetime64("NaT"))
+    days = (moments - np.datetime64(0, "us")) / np.timedelta64(1, "D")
     if bool(np.isnan(days[given]).any()):
         return None
     return _per_row(days, codes, column.index)
@@ -234,11 +239,14 @@ def _per_row(parsed: np.ndarray, codes: np.ndarray, index: pd.Index) -> pd.Serie
     return pd.Series(values, index=index)
 
 
-def _all_match(column: pd.Series, pattern: str) -> bool:
-    """Whether the column has a value and every value, stripped, matches ``pattern``."""
+def _ambiguous_date(column: pd.Series) -> str | None:
+    """A value of the column if every value is a date whose day and month could be either
+    way round (both at most 12), else None: what :func:`load_csv` warns of."""
     _, text = _distinct_values(column)
     given = text.dropna()
-    return bool(len(given)) and bool(given.str.fullmatch(pattern).all())
+    if not len(given) or not bool(given.str.fullmatch(_DAY_OR_MONTH_FIRST_DATE).all()):
+        return None
+    return str(given.iloc[0])
 
 
 def read_table(path: Path, label: str) -> tuple[pd.DataFrame, str]:

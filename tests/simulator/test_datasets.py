@@ -380,21 +380,23 @@ def test_csv_reads_year_first_dates_as_days_and_warns_of_day_or_month_first(
     tmp_path: Path,
 ) -> None:
     """An application date written year first is a number, days (a time of day a fraction of
-    one), standardised, its order kept; a date that does not exist leaves the column text; day
-    or month first stays text, with a warning that says so."""
+    one), standardised, its order kept, years 1-9999 alike; a day that does not exist, two
+    separators in one date, or no date at all leave a column text; day or month first stays
+    text, with a warning quoting one of its dates."""
     path = tmp_path / "book.csv"
     path.write_text(
-        "applied,opened,signed,paid\n"
-        "2021-01-01,2021-02-28,03/04/2021,1\n"
-        "2021/01/03,2021-02-30,04/03/2021,0\n"
-        "2021-01-02T12:00,2021-02-28,03/04/2021,1\n"
-        "?,2021-03-01,05/04/2021,0\n"
+        "applied,ends,opened,odd,blank,signed,paid\n"
+        "2021-01-01,9999-12-31,2021-02-28,2021-01/05,?,?,1\n"
+        "2021/01/03,2030-01-01,2021-02-30,2021-01/05,?,04/03/2021,0\n"
+        "2021-01-02T12:00:00.000,9999-12-31,2021-02-28,2021-01/06,-,03/04/21,1\n"
+        "?,2030-01-01,2021-03-01,2021-01/06,?,05/04/2021,0\n"
     )
-    with pytest.warns(UserWarning, match="'signed' holds dates .* read as text"):
+    with pytest.warns(UserWarning, match="'signed' looks like dates .*'04/03/2021'") as warned:
         loaded = load_dataset(f"csv:{path}", label="paid", positive="1")
-    assert loaded.feature_names[0] == "applied"
-    assert not any(name.startswith("applied=") for name in loaded.feature_names)
-    assert any(name.startswith("opened=") for name in loaded.feature_names)
-    assert any(name.startswith("signed=") for name in loaded.feature_names)
+    assert len([w for w in warned if "looks like dates" in str(w.message)]) == 1
+    assert loaded.feature_names[:2] == ["applied", "ends"]
+    for text in ("opened", "odd", "blank", "signed"):
+        assert any(name.startswith(f"{text}=") for name in loaded.feature_names), text
     known = np.array([0.0, 2.0, 1.5, 7 / 6])  # days after the first; missing: the mean
     np.testing.assert_allclose(loaded.X[:, 0], (known - known.mean()) / known.std(), rtol=1e-5)
+    np.testing.assert_allclose(loaded.X[:, 1], [1, -1, 1, -1], rtol=1e-6)  # two dates, standardised
