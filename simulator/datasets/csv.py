@@ -194,8 +194,8 @@ def year_first_days(column: pd.Series) -> pd.Series | None:
     in :func:`decorated_numbers`. A date that does not exist (``2021-02-30``) leaves the column
     text. Why: an application date read as text would be one-hot encoded, 32 of its many days
     kept, and its order lost; as days it is a number like any other (time of day included),
-    which a replay in file order can also extrapolate. Day or month first (``03/04/2021``)
-    cannot be read safely, and :func:`load_csv` warns instead.
+    which a replay in file order can also extrapolate. Day or month first stays text:
+    :func:`load_csv` warns where the two could be either way round (``03/04/2021``).
 
     >>> year_first_days(pd.Series(["1970-01-02", "1970/01/01 12:00", "?", None])).tolist()
     [1.0, 0.5, nan, nan]
