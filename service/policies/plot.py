@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
 from typing import Any
 
@@ -41,8 +42,9 @@ class PLOT(Policy):
        is False; with ``margin_laplace``, the default, ``f >= -kappa`` reads
        ``(n sigmoid(f) + 1) / (n + 2) >= sigmoid(-kappa)`` over ``n`` labels, or the labels like
        ``x_j`` (``margin_count``), or ``1 / (n + 2) >= sigmoid(-kappa)`` with
-       ``margin_novelty``; every base reject before ``margin_after`` labels; with ``nu`` also
-       ``f_theta_t(x_j) + nu w(x_j) >= 0``);
+       ``margin_novelty``; every base reject before ``margin_after`` labels; with
+       ``margin_recurrence`` also ``sigmoid(f_s_t(x_j)) >= 1 / (c_j + 2)``, ``c_j`` the times
+       ``x_j`` was rejected before; with ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
 
            L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
@@ -206,6 +208,19 @@ class PLOT(Policy):
         244-248) ``margin_count="leverage", margin_after=54`` with it was ahead on the three
         full books and behind on the 3,000-row ones (-157 in sum), and from an incumbent's
         book behind on MNIST (docs/RESULTS.md).
+    margin_recurrence
+        False (the default). True: a base reject is plausible also when the policy has rejected
+        that very applicant ``c`` times before and the screen's probability ``p`` pays for one
+        loan over its recurrences, ``p >= 1 / (c + 2)``, whatever the margin says. Why:
+        lending once costs ``1 - 2p`` in expectation, and a repayer found (probability ``p``)
+        is lent to on each later application, about ``c`` more if it comes back as often as it
+        has: ``(2p - 1) + p c >= 0``. A replay draws a small book's rows again and again
+        (each about 21 times on 3,000 rows over 2,000 batches of 32), where a label bought on
+        a reject is used again; on a large book most applicants come once, and the margin
+        alone decides. An applicant is its exact row (a 64-bit hash of it); ``c`` counts the
+        policy's own rejections, and is in the checkpoint, which grows by 16 bytes per
+        distinct applicant rejected (about 1 MB after 64,000); the server's checkpoint limit
+        does not bound it. Needs a margin.
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -378,6 +393,7 @@ class PLOT(Policy):
         margin_count: str = "labels",
         margin_after: int = 0,
         margin_novelty: bool = False,
+        margin_recurrence: bool = False,
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",
@@ -492,6 +508,10 @@ class PLOT(Policy):
                     "margin",
                     "margin_laplace",
                 )
+        if margin_recurrence and margin is None:
+            raise ParameterError(
+                "margin_recurrence widens a margin: it needs one", "margin_recurrence", "margin"
+            )
         super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.epsilon = epsilon
         self.weight = weight
@@ -506,6 +526,7 @@ class PLOT(Policy):
         self.margin_count = margin_count
         self.margin_after = margin_after
         self.margin_novelty = margin_novelty
+        self.margin_recurrence = margin_recurrence
         self.clone_weight_decay = clone_weight_decay
         self.clone_anchor = clone_anchor
         self.weight_schedule = weight_schedule
@@ -531,6 +552,8 @@ class PLOT(Policy):
         # margin_count="leverage": the design of the margin network's hidden features over the
         # labelled rows, each at the weights of its arrival
         self._leverage_design = HiddenDesign(hidden) if margin_count == "leverage" else None
+        # margin_recurrence: how many times each applicant (its row's hash) was rejected
+        self._rejections: dict[int, int] = {}
         self._optimistic_model = self._model
         # the screen (screen_weight_decay): a second network from the same initial weights,
         # trained with Adam's coupled L2, on whose logits the margin is measured
@@ -690,6 +713,13 @@ class PLOT(Policy):
         budget = self.loss_budget * max(self._other_reward, 0.0) + self.loss_allowance
         return self._exploration_reward >= -budget
 
+    def decide(self, X: np.ndarray | torch.Tensor) -> Decisions:
+        decisions = super().decide(X)
+        if self.margin_recurrence:
+            for key in self._applicant_keys(self._as_features(X))[~decisions.accept]:
+                self._rejections[key] = self._rejections.get(key, 0) + 1
+        return decisions
+
     def _decide(self, X: torch.Tensor) -> Decisions:
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
         base_logits = self._model.logits(X)
@@ -733,13 +763,25 @@ class PLOT(Policy):
         """Base rejects within the margin on the screen's logits (the base model's without a
         screen), ``f_theta_t(x) < 0`` and ``f_screen(x) >= -kappa``; with ``margin_laplace``,
         ``(n p + 1) / (n + 2) >= sigmoid(-kappa)`` for ``p = sigmoid(f_screen(x))``, ``n`` by
-        ``margin_count`` (``p = 0`` with ``margin_novelty``); every base reject before
-        ``margin_after`` labels."""
+        ``margin_count`` (``p = 0`` with ``margin_novelty``), or with ``margin_recurrence``
+        ``p >= 1 / (c + 2)``; every base reject before ``margin_after`` labels."""
         rejects = base_logits < 0
         if self.margin is None or self._buffer.n < self.margin_after:
             return rejects
+        within = self._within_margin(X, screen_logits)
+        if self.margin_recurrence:
+            recurrences = torch.tensor(
+                [self._rejections.get(key, 0) for key in self._applicant_keys(X)],
+                dtype=torch.float64,
+            )
+            within = within | (torch.sigmoid(screen_logits.double()) >= 1 / (recurrences + 2))
+        return rejects & within
+
+    def _within_margin(self, X: torch.Tensor, screen_logits: torch.Tensor) -> torch.Tensor:
+        """``f_screen(x) >= -kappa``, or Laplace's form of it (``margin_laplace``)."""
+        assert self.margin is not None  # the caller's check
         if not self.margin_laplace:
-            return rejects & (screen_logits >= -self.margin)
+            return screen_logits >= -self.margin
         n = self._label_counts(X)
         if self.margin_novelty:
             succession = 1 / (n + 2)
@@ -747,7 +789,21 @@ class PLOT(Policy):
             succession = (n * torch.sigmoid(screen_logits.double()) + 1) / (n + 2)
         # sigmoid(-kappa) written with exp(-kappa) <= 1, which cannot overflow for any margin
         floor = math.exp(-self.margin) / (1 + math.exp(-self.margin))
-        return rejects & (succession >= floor)
+        return torch.as_tensor(succession >= floor)
+
+    @staticmethod
+    def _applicant_keys(X: torch.Tensor) -> np.ndarray:
+        """Each row's applicant, a signed 64-bit hash of its exact float32 values: the same in
+        every process (Python's own hash of bytes is salted per process)."""
+        return np.array(
+            [
+                int.from_bytes(
+                    hashlib.blake2b(row.tobytes(), digest_size=8).digest(), "little", signed=True
+                )
+                for row in X.numpy()
+            ],
+            dtype=np.int64,
+        )
 
     def _label_counts(self, X: torch.Tensor) -> float | torch.Tensor:
         """``n`` of Laplace's rule: the labels, or per row the labels like it, ``df / h(x)``
@@ -791,6 +847,8 @@ class PLOT(Policy):
             state["l2_thetas"] = torch.stack([net.theta.clone() for net in self._candidates])
             state["l2_loss"] = self._l2_loss.clone()
             state["l2_selected"] = self._selected
+        if self.margin_recurrence:  # (applicant, rejections) pairs
+            state["rejections"] = torch.tensor(list(self._rejections.items()), dtype=torch.int64)
         return state
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
@@ -811,6 +869,8 @@ class PLOT(Policy):
             # the one selected at the last decide (outcomes since may have changed the scores)
             self._use(int(state["l2_selected"]))
             self._optimistic_model = self._model
+        if self.margin_recurrence:
+            self._rejections = dict(state["rejections"].reshape(-1, 2).tolist())
 
     def _coin_probability(self, X: torch.Tensor, base_logits: torch.Tensor) -> float | np.ndarray:
         """``epsilon_j``, the probability of each applicant's coin (see ``coin``)."""
