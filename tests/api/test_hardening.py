@@ -140,6 +140,8 @@ BROKEN = [
     ("plot", {"margin_novelty": 1}, "margin_novelty"),
     ("plot", {"margin_novelty": True, "margin_laplace": False}, "margin_novelty"),
     ("plot", {"margin_novelty": True, "margin": None}, "margin_novelty"),
+    ("plot", {"margin_recurrence": "yes"}, "margin_recurrence"),
+    ("plot", {"margin_recurrence": True, "margin": None}, "margin_recurrence"),
     ("plot", {"margin_after": -1}, "margin_after"),
     ("plot", {"margin_after": 2.5}, "margin_after"),
     ("greedy", {"optimizer": "sgd"}, "optimizer"),

@@ -43,6 +43,17 @@ def _next_decide(client, rng: np.random.Generator) -> list[float]:
             {"margin_count": "leverage", "margin_novelty": True, "margin_after": 54},
             "leverage_design",
         ),
+        # round 23's: its counts of each applicant's rejections are in the checkpoint too
+        (
+            "plot",
+            {
+                "margin_count": "leverage",
+                "margin_novelty": True,
+                "margin_after": 54,
+                "margin_recurrence": True,
+            },
+            "rejections",
+        ),
     ],
 )
 def test_reload_learns_late_outcomes_in_their_feedback_groups(

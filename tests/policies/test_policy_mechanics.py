@@ -1093,6 +1093,34 @@ def test_margin_novelty_refuses_a_margin_it_would_not_count_for(params):
     assert refused.value.fields[0] == "margin_novelty"
 
 
+def test_margin_recurrence_opens_a_reject_once_its_label_would_pay_for_itself():
+    """A margin shut on the screen's ``p = 0.24`` and ``0.26`` (``f >= -0.5``, ``p >=
+    0.38``): with ``margin_recurrence`` a reject the policy has rejected ``c`` times before is
+    plausible iff ``p >= 1 / (c + 2)``. Each decide adds one per rejection of the row (twice
+    in one batch: two), an accepted or unseen row nothing, and the counts survive a
+    checkpoint."""
+    shut = {"margin": 0.5, "margin_laplace": False}
+    policy, seen, _, _ = _one_cluster_of_defaulters(**shut, margin_recurrence=True)
+    twin, _, _, _ = _one_cluster_of_defaulters(**shut)
+    rows = seen[:3]  # accepted in the accept-all first batch: no rejection counted yet
+    assert not policy.decide(torch.stack([rows[0], rows[0], rows[1]])).accept.any()
+    base = torch.full((3,), -1.0)
+    for p, plausible in ((0.26, [True, False, False]), (0.24, [False, False, False])):
+        screen = torch.full((3,), math.log(p / (1 - p)))  # c = 2, 1, 0: 1/4, 1/3, 1/2
+        assert policy._plausible_rejects(rows, base, screen).tolist() == plausible
+        assert not twin._plausible_rejects(rows, base, screen).any()
+    restarted = PLOT(2, seed=3, **SMALL, **shut, margin_recurrence=True)
+    restarted.load_state_dict(policy.state_dict())
+    screen = torch.full((3,), math.log(0.26 / 0.74))
+    assert restarted._plausible_rejects(rows, base, screen).tolist() == [True, False, False]
+
+
+def test_margin_recurrence_refuses_to_widen_no_margin():
+    with pytest.raises(ParameterError) as refused:
+        PLOT(2, margin_recurrence=True, margin=None)
+    assert refused.value.fields[0] == "margin_recurrence"
+
+
 def test_the_leverage_design_survives_a_checkpoint():
     rng = np.random.default_rng(12)
     X = rng.normal(0.0, 1.0, (600, 3)).astype(np.float32)
