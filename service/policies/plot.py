@@ -220,7 +220,9 @@ class PLOT(Policy):
         alone decides. An applicant is its exact row (a 64-bit hash of it); ``c`` counts the
         policy's own rejections, and is in the checkpoint, which grows by 16 bytes per
         distinct applicant rejected (about 1 MB after 64,000); the server's checkpoint limit
-        does not bound it. Needs a margin.
+        does not bound it. Needs a margin. Off by default: in round 23 (seeds 255-259) round
+        22's candidate with it was behind the default on the three full books and on the
+        3,000-row ones in sum (docs/RESULTS.md).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
