@@ -42,9 +42,10 @@ class PLOT(Policy):
        is False; with ``margin_laplace``, the default, ``f >= -kappa`` reads
        ``(n sigmoid(f) + 1) / (n + 2) >= sigmoid(-kappa)`` over ``n`` labels, or the labels like
        ``x_j`` (``margin_count``), or ``1 / (n + 2) >= sigmoid(-kappa)`` with
-       ``margin_novelty``; every base reject before ``margin_after`` labels; with
-       ``margin_recurrence`` also ``sigmoid(f_s_t(x_j)) >= 1 / (c_j + 2)``, ``c_j`` the times
-       ``x_j`` was rejected before; with ``nu`` also ``f_theta_t(x_j) + nu w(x_j) >= 0``);
+       ``margin_novelty``; or, with ``margin_recurrence``, ``sigmoid(f_s_t(x_j)) >= 1 / (c_j +
+       2)`` whatever the margin says, ``c_j`` the times the policy rejected ``x_j`` before;
+       every base reject before ``margin_after`` labels; with ``nu`` also ``f_theta_t(x_j) +
+       nu w(x_j) >= 0``);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
 
            L^C(theta) = sum_{(x, y) in D_t(R)} BCE(f_theta(x), y)
@@ -214,13 +215,16 @@ class PLOT(Policy):
         loan over its recurrences, ``p >= 1 / (c + 2)``, whatever the margin says. Why:
         lending once costs ``1 - 2p`` in expectation, and a repayer found (probability ``p``)
         is lent to on each later application, about ``c`` more if it comes back as often as it
-        has: ``(2p - 1) + p c >= 0``. A replay draws a small book's rows again and again
-        (each about 21 times on 3,000 rows over 2,000 batches of 32), where a label bought on
-        a reject is used again; on a large book most applicants come once, and the margin
-        alone decides. An applicant is its exact row (a 64-bit hash of it); ``c`` counts the
-        policy's own rejections, and is in the checkpoint, which grows by 16 bytes per
-        distinct applicant rejected (about 1 MB after 64,000); the server's checkpoint limit
-        does not bound it. Needs a margin. Off by default: in round 23 (seeds 255-259) round
+        has: ``(2p - 1) + p c >= 0``. A replay draws each row of a book about ``T B / rows``
+        times (about 21 on 3,000 rows over 2,000 batches of 32, 6 on MNIST's 10,000, one or two
+        on Adult's and Bank's), and a label bought on a reject is used on each. An applicant is
+        its exact row (a 64-bit hash of it). ``c`` counts the policy's own rejections, before
+        the server's ``max_exploratory``, exploration budget and rules (a row a rule refuses
+        never reaches the policy; in shadow mode the policy's, not the incumbent's), so it can
+        only fall short of what the applicant was told. With ``decide_with="band"`` it widens
+        the band too. It is in the checkpoint, which grows by 16 bytes per distinct applicant
+        rejected (about 1 MB after 64,000); the server's checkpoint limit does not bound it.
+        Needs a margin. Off by default: in round 23 (seeds 255-259) round
         22's candidate with it was behind the default on the three full books and on the
         3,000-row ones in sum (docs/RESULTS.md).
     nu
@@ -718,7 +722,7 @@ class PLOT(Policy):
     def decide(self, X: np.ndarray | torch.Tensor) -> Decisions:
         decisions = super().decide(X)
         if self.margin_recurrence:
-            for key in self._applicant_keys(self._as_features(X))[~decisions.accept]:
+            for key in self._applicant_keys(self._as_features(X))[~decisions.accept].tolist():
                 self._rejections[key] = self._rejections.get(key, 0) + 1
         return decisions
 

@@ -35,8 +35,11 @@ _GROUPED = {
 # A date written year first (ISO 8601's order, "-" or "/"), with an optional time of day: read
 # as days since 1970-01-01. Day and month first ("03/04/2021") is ambiguous: left as text.
 _YEAR_FIRST_DATE = r"^\d{4}([-/])\d{2}\1\d{2}(?:[T ]\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?)?$"
-# Day and month first, either order possible: both at most 12 ("03/04/2021", "3.4.21").
-_DAY_OR_MONTH_FIRST_DATE = r"^(?:0?[1-9]|1[0-2])([/.-])(?:0?[1-9]|1[0-2])\1(?:\d{2}|\d{4})$"
+# Day or month first ("03/04/2021", "25.12.21"): which comes first is the file's convention,
+# which this reader does not guess.
+_DAY_OR_MONTH_FIRST_DATE = (
+    r"^(?:0?[1-9]|[12]\d|3[01])([/.-])(?:0?[1-9]|[12]\d|3[01])\1(?:\d{2}|\d{4})$"
+)
 
 
 def load_csv(
@@ -119,8 +122,8 @@ def load_csv(
             elif (example := _ambiguous_date(table[column])) is not None:
                 warnings.warn(
                     f"{path}: column {column!r} looks like dates written day or month first "
-                    f"({example!r}, which could be either), so it is read as text; write them "
-                    "year first (2021-04-03) to have them read as dates",
+                    f"({example!r}), so it is read as text; write them year first "
+                    "(2021-04-03) to have them read as dates",
                     stacklevel=2,
                 )
     numeric = [column for column in features if is_numeric_dtype(table[column])]
@@ -194,8 +197,8 @@ def year_first_days(column: pd.Series) -> pd.Series | None:
     in :func:`decorated_numbers`. A date that does not exist (``2021-02-30``) leaves the column
     text. Why: an application date read as text would be one-hot encoded, 32 of its many days
     kept, and its order lost; as days it is a number like any other (time of day included),
-    which a replay in file order can also extrapolate. Day or month first stays text:
-    :func:`load_csv` warns where the two could be either way round (``03/04/2021``).
+    which a replay in file order can also extrapolate. Day or month first (``03/04/2021``)
+    stays text, and :func:`load_csv` warns.
 
     >>> year_first_days(pd.Series(["1970-01-02", "1970/01/01 12:00", "?", None])).tolist()
     [1.0, 0.5, nan, nan]
@@ -240,8 +243,8 @@ def _per_row(parsed: np.ndarray, codes: np.ndarray, index: pd.Index) -> pd.Serie
 
 
 def _ambiguous_date(column: pd.Series) -> str | None:
-    """A value of the column if every value is a date whose day and month could be either
-    way round (both at most 12), else None: what :func:`load_csv` warns of."""
+    """A value of the column if every value is a date written day or month first, else None:
+    what :func:`load_csv` warns of."""
     _, text = _distinct_values(column)
     given = text.dropna()
     if not len(given) or not bool(given.str.fullmatch(_DAY_OR_MONTH_FIRST_DATE).all()):

@@ -1105,10 +1105,13 @@ def test_margin_recurrence_opens_a_reject_once_its_label_would_pay_for_itself():
     rows = seen[:3]  # accepted in the accept-all first batch: no rejection counted yet
     assert not policy.decide(torch.stack([rows[0], rows[0], rows[1]])).accept.any()
     base = torch.full((3,), -1.0)
-    for p, plausible in ((0.26, [True, False, False]), (0.24, [False, False, False])):
+    cases = ((0.26, [True, False, False]), (0.24, [False] * 3), (0.34, [True, True, False]))
+    for p, plausible in cases:
         screen = torch.full((3,), math.log(p / (1 - p)))  # c = 2, 1, 0: 1/4, 1/3, 1/2
         assert policy._plausible_rejects(rows, base, screen).tolist() == plausible
         assert not twin._plausible_rejects(rows, base, screen).any()
+    twin.decide(rows)  # without the option nothing is counted, nor checkpointed
+    assert twin._rejections == {} and "rejections" not in twin.state_dict()
     restarted = PLOT(2, seed=3, **SMALL, **shut, margin_recurrence=True)
     restarted.load_state_dict(policy.state_dict())
     screen = torch.full((3,), math.log(0.26 / 0.74))

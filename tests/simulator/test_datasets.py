@@ -382,14 +382,14 @@ def test_csv_reads_year_first_dates_as_days_and_warns_of_day_or_month_first(
     """An application date written year first is a number, days (a time of day a fraction of
     one), standardised, its order kept, years 1-9999 alike; a day that does not exist, two
     separators in one date, or no date at all leave a column text; day or month first stays
-    text, with a warning quoting one of its dates."""
+    text (a day above 12 or not), with a warning quoting one of its dates."""
     path = tmp_path / "book.csv"
     path.write_text(
         "applied,ends,opened,odd,blank,signed,paid\n"
         "2021-01-01,9999-12-31,2021-02-28,2021-01/05,?,?,1\n"
         "2021/01/03,2030-01-01,2021-02-30,2021-01/05,?,04/03/2021,0\n"
         "2021-01-02T12:00:00.000,9999-12-31,2021-02-28,2021-01/06,-,03/04/21,1\n"
-        "?,2030-01-01,2021-03-01,2021-01/06,?,05/04/2021,0\n"
+        "?,2030-01-01,2021-03-01,2021-01/06,?,25.12.2021,0\n"
     )
     with pytest.warns(UserWarning, match="'signed' looks like dates .*'04/03/2021'") as warned:
         loaded = load_dataset(f"csv:{path}", label="paid", positive="1")
