@@ -220,13 +220,12 @@ class PLOT(Policy):
         on Adult's and Bank's), and a label bought on a reject is used on each. An applicant is
         its exact row (a 64-bit hash of it). ``c`` counts the policy's own rejections, before
         the server's ``max_exploratory``, exploration budget and rules (a row a rule refuses
-        never reaches the policy; in shadow mode the policy's, not the incumbent's), so it can
-        only fall short of what the applicant was told. With ``decide_with="band"`` it widens
-        the band too. It is in the checkpoint, which grows by 16 bytes per distinct applicant
-        rejected (about 1 MB after 64,000); the server's checkpoint limit does not bound it.
-        Needs a margin. Off by default: in round 23 (seeds 255-259) round
-        22's candidate with it was behind the default on the three full books and on the
-        3,000-row ones in sum (docs/RESULTS.md).
+        never reaches the policy; in shadow mode the policy's, not the incumbent's). With
+        ``decide_with="band"`` it widens the band too. It is in the checkpoint, which grows by
+        16 bytes per distinct applicant rejected (about 1 MB after 64,000); the server's
+        checkpoint limit does not bound it. Needs a margin. Off by default: in round 23 (seeds
+        255-259) round 22's candidate with it was behind the default on the three full books
+        and on the 3,000-row ones in sum (docs/RESULTS.md).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
