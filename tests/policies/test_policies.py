@@ -90,8 +90,16 @@ def same_state(a, b) -> bool:
     return bool(np.all(a == b)) if isinstance(a, np.ndarray) else a == b
 
 
-@pytest.mark.parametrize("case", sorted(BAD_CALLS))
-@pytest.mark.parametrize("spec", sorted(REFUSING))
+# the vw_* policies have no checkpoint to restore rows into
+REFUSALS = [
+    (spec, case)
+    for spec in sorted(REFUSING)
+    for case in sorted(BAD_CALLS)
+    if not (BAD_CALLS[case][0] == "restore_labelled" and spec in PEERS)
+]
+
+
+@pytest.mark.parametrize(("spec", "case"), REFUSALS)
 def test_a_bad_row_or_label_is_refused_and_changes_nothing(spec, case, two_blobs):
     """In process as over the API: a number that is not finite in float32, or labels that are
     not one 0 or 1 per row, raise a ValueError saying so, and the policy's state is its twin's
@@ -100,8 +108,6 @@ def test_a_bad_row_or_label_is_refused_and_changes_nothing(spec, case, two_blobs
     X, y = two_blobs
     algorithm = spec.split(":")[0]
     method, poison, labels, message = BAD_CALLS[case]
-    if method == "restore_labelled" and algorithm in PEERS:
-        pytest.skip("the vw_* policies have no checkpoint to restore rows into")
     twin, policy = (make_policy(algorithm, 3, seed=3, **REFUSING[spec]) for _ in "ab")
     for p in (twin, policy):
         play(p, X, y, 3)
