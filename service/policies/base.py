@@ -311,8 +311,9 @@ class Policy(ABC):
         """Add outcomes of accepted applicants (``y = 1`` repaid); they count from the next
         ``decide`` on. Outcomes may come late and in any order."""
         X = self._as_features(X)
-        self._buffer.append(X, checked_labels(y, len(X)))
-        self._on_learn(X)
+        labels = checked_labels(y, len(X))
+        self._buffer.append(X, labels)
+        self._on_learn(X, labels)
 
     def restore_labelled(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
         """Put back rows whose effect is already in a loaded checkpoint (buffer only).
@@ -369,8 +370,9 @@ class Policy(ABC):
     def _decide(self, X: torch.Tensor) -> Decisions:
         """Decide a batch, the base model having just been trained on a non-empty buffer."""
 
-    def _on_learn(self, X: torch.Tensor) -> None:  # noqa: B027 - optional hook
-        """Called after labelled rows joined the buffer (UCB policies update their design)."""
+    def _on_learn(self, X: torch.Tensor, y: torch.Tensor) -> None:  # noqa: B027 - optional hook
+        """Called after labelled rows joined the buffer, checked, with their labels (UCB
+        policies update their design; PLOT keeps its accounts)."""
 
     def _extra_state(self) -> dict[str, Any]:
         return {}

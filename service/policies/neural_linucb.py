@@ -56,7 +56,7 @@ class NeuralLinUCB(Policy):
         self.lam = lam
         self._design = HiddenDesign(hidden, lam)
 
-    def _on_learn(self, X: torch.Tensor) -> None:
+    def _on_learn(self, X: torch.Tensor, y: torch.Tensor) -> None:
         self._design.add(self._model, X)
 
     def _decide(self, X: torch.Tensor) -> Decisions:

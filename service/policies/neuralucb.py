@@ -62,7 +62,7 @@ class NeuralUCB(Policy):
         self.lam = lam
         self._z_diag = torch.full_like(self._model.theta, lam)
 
-    def _on_learn(self, X: torch.Tensor) -> None:
+    def _on_learn(self, X: torch.Tensor, y: torch.Tensor) -> None:
         self._z_diag += self._model.squared_gradient_sum(X) / self.hidden
 
     def _decide(self, X: torch.Tensor) -> Decisions:

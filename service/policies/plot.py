@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from service.policies.base import Decisions, Policy, checked_labels
+from service.policies.base import Decisions, Policy
 from service.policies.design import HiddenDesign
 from service.policies.errors import ParameterError
 from service.policies.network import MLP
@@ -680,25 +680,6 @@ class PLOT(Policy):
         if self.clone_weight_decay is None:  # the clone continues the selected fit
             self._clone_trainer = self._candidate_trainers[self._selected]
 
-    def learn(self, X: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor) -> None:
-        # checked before any of the state below moves: a refused call changes nothing
-        features = self._as_features(X)
-        labels = checked_labels(y, len(features)).double()
-        if self.loss_budget is not None:
-            self._book_outcomes(features, labels)
-        if self.l2_candidates > 1 and self._version > 0:
-            # score each candidate on outcomes it has not been trained on (prequential)
-            for k, net in enumerate(self._candidates):
-                logits = net.logits(features).double()
-                if self.l2_score == "log_loss":
-                    loss = torch.nn.functional.binary_cross_entropy_with_logits(
-                        logits, labels, reduction="sum"
-                    )
-                else:  # minus the reward of lending iff the candidate's logit is >= 0
-                    loss = -((logits >= 0) * (2 * labels - 1)).sum()
-                self._l2_loss[k] += loss
-        super().learn(features, labels)
-
     def _book_outcomes(self, X: torch.Tensor, y: torch.Tensor) -> None:
         """Add the outcomes' rewards to ``E_t`` (the base model rejects them) or to ``G_t``
         (``loss_budget``)."""
@@ -823,7 +804,21 @@ class PLOT(Policy):
         assert self._z_diag is not None
         return (self._model.logit_gradients_squared(X, 1 / self._z_diag) / self.hidden).sqrt()
 
-    def _on_learn(self, X: torch.Tensor) -> None:
+    def _on_learn(self, X: torch.Tensor, y: torch.Tensor) -> None:
+        labels = y.double()
+        if self.loss_budget is not None:
+            self._book_outcomes(X, labels)
+        if self.l2_candidates > 1 and self._version > 0:
+            # score each candidate on outcomes it has not been trained on (prequential)
+            for k, net in enumerate(self._candidates):
+                logits = net.logits(X).double()
+                if self.l2_score == "log_loss":
+                    loss = torch.nn.functional.binary_cross_entropy_with_logits(
+                        logits, labels, reduction="sum"
+                    )
+                else:  # minus the reward of lending iff the candidate's logit is >= 0
+                    loss = -((logits >= 0) * (2 * labels - 1)).sum()
+                self._l2_loss[k] += loss
         if self._z_diag is not None:
             self._z_diag += self._model.squared_gradient_sum(X) / self.hidden
         if self._leverage_design is not None:
