@@ -36,10 +36,8 @@ _GROUPED = {
 # as days since 1970-01-01. Day and month first ("03/04/2021") is ambiguous: left as text.
 _YEAR_FIRST_DATE = r"^\d{4}([-/])\d{2}\1\d{2}(?:[T ]\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?)?$"
 # Day or month first ("03/04/2021", "25.12.21"): which comes first is the file's convention,
-# which this reader does not guess.
-_DAY_OR_MONTH_FIRST_DATE = (
-    r"^(?:0?[1-9]|[12]\d|3[01])([/.-])(?:0?[1-9]|[12]\d|3[01])\1(?:\d{2}|\d{4})$"
-)
+# read from the column only where a part above 12 tells it (day_or_month_first_days).
+_DAY_OR_MONTH_FIRST_DATE = r"^(0?[1-9]|[12]\d|3[01])([/.-])(0?[1-9]|[12]\d|3[01])\2(\d{2}|\d{4})$"
 
 
 def load_csv(
@@ -57,8 +55,8 @@ def load_csv(
     ``label`` value, as text and stripped, equals ``positive``. Features: every other column
     not in ``drop``; columns of numbers (of a numeric dtype, or text whose every value is a
     number as exports decorate it: ``"13.5%"``, ``"$1,200"``, ``"?"`` for missing; see
-    :func:`decorated_numbers`; or a date written year first, as days: see
-    :func:`year_first_days`) are standardised (missing or infinite -> the column mean, i.e.
+    :func:`decorated_numbers`; or a date, as days: see :func:`year_first_days` and
+    :func:`day_or_month_first_days`) are standardised (missing or infinite -> the column mean, i.e.
     0), all others are categorical, one-hot in sorted category order
     (missing -> category ``"missing"``), each keeping ``missing`` and its 32 most frequent
     categories seen twice or more, with one ``(other)`` indicator for the rest. Numerics come
@@ -117,13 +115,16 @@ def load_csv(
             numbers = decorated_numbers(table[column], separator)
             if numbers is None:
                 numbers = year_first_days(table[column])
+            if numbers is None:
+                numbers = day_or_month_first_days(table[column])
             if numbers is not None:
                 table[column] = numbers
             elif (example := _ambiguous_date(table[column])) is not None:
                 warnings.warn(
                     f"{path}: column {column!r} looks like dates written day or month first "
-                    f"({example!r}), so it is read as text; write them year first "
-                    "(2021-04-03) to have them read as dates",
+                    f"({example!r}) that no day above 12 tells apart, or with a two-digit "
+                    "year, so it is read as text; write them year first (2021-04-03) to have "
+                    "them read as dates",
                     stacklevel=2,
                 )
     numeric = [column for column in features if is_numeric_dtype(table[column])]
@@ -197,8 +198,8 @@ def year_first_days(column: pd.Series) -> pd.Series | None:
     in :func:`decorated_numbers`. A date that does not exist (``2021-02-30``) leaves the column
     text. Why: an application date read as text would be one-hot encoded, 32 of its many days
     kept, and its order lost; as days it is a number like any other (time of day included),
-    which a replay in file order can also extrapolate. Day or month first (``03/04/2021``)
-    stays text, and :func:`load_csv` warns.
+    which a replay in file order can also extrapolate. Day or month first (``03/04/2021``):
+    :func:`day_or_month_first_days`.
 
     >>> year_first_days(pd.Series(["1970-01-02", "1970/01/01 12:00", "?", None])).tolist()
     [1.0, 0.5, nan, nan]
@@ -215,16 +216,69 @@ def year_first_days(column: pd.Series) -> pd.Series | None:
     given = text.notna().to_numpy()
     if not given.any() or not bool(text[given].str.fullmatch(_YEAR_FIRST_DATE).all()):
         return None
-    stamps = pd.to_datetime(
-        text.str.replace("/", "-", regex=False), format="ISO8601", errors="coerce"
-    )
-    # in microseconds, which span years 1-9999 (a "9999-12-31" no-end date included), where
-    # nanoseconds stop at 2262
-    moments = stamps.to_numpy(dtype="datetime64[us]", na_value=np.datetime64("NaT"))
-    days = (moments - np.datetime64(0, "us")) / np.timedelta64(1, "D")
+    days = _days_since_1970(text.str.replace("/", "-", regex=False))
     if bool(np.isnan(days[given]).any()):
         return None
     return _per_row(days, codes, column.index)
+
+
+def day_or_month_first_days(column: pd.Series) -> pd.Series | None:
+    """The column as days since 1970-01-01 if every value is a date written day or month
+    first with a four-digit year, and some value tells which, else None.
+
+    A value is ``D/M/YYYY`` or ``M/D/YYYY`` (``/``, ``.`` or ``-``, one or two digits each);
+    missing as in :func:`decorated_numbers`. The order is the column's: day first if some
+    first part is above 12 and no second part is, month first the other way round. Where no
+    part is above 12 (``03/04/2021`` alone), or both are in different rows, the order is not
+    known and the column stays text, as it does with a two-digit year (its century is not
+    known either) or a date that does not exist; :func:`load_csv` then warns. Why: a European
+    export writes day first, an American one month first, and reading either the wrong way
+    round would scramble the dates silently; a column of a lender's applications almost
+    always holds a day above 12, which tells.
+
+    >>> day_or_month_first_days(pd.Series(["25/12/2021", "02.01.1970", "?"])).tolist()
+    [18986.0, 1.0, nan]
+    >>> day_or_month_first_days(pd.Series(["12-25-2021", "1-2-1970"])).tolist()  # month first
+    [18986.0, 1.0]
+    >>> day_or_month_first_days(pd.Series(["03/04/2021", "04/03/2021"])) is None  # either
+    True
+    >>> day_or_month_first_days(pd.Series(["25/12/2021", "12/25/2021"])) is None  # both
+    True
+    >>> day_or_month_first_days(pd.Series(["25/12/21"])) is None  # which century?
+    True
+    >>> day_or_month_first_days(pd.Series(["31/02/2021", "13/01/2021"])) is None  # no such day
+    True
+    >>> day_or_month_first_days(pd.Series(["31.12.9999", "1.1.0001"])).tolist()  # no end
+    [2932896.0, -719162.0]
+    """
+    codes, text = _distinct_values(column)
+    given = text.notna().to_numpy()
+    parts = text.str.extract(_DAY_OR_MONTH_FIRST_DATE)
+    if not given.any() or bool(parts[0][given].isna().any()):
+        return None
+    first, second = parts[0].str.zfill(2), parts[2].str.zfill(2)
+    if (first > "12").any():
+        day, month = first, second
+    elif (second > "12").any():
+        day, month = second, first
+    else:  # no part tells the order
+        return None
+    # Parts above 12 on both sides make a month above 12, and a two-digit year is no ISO 8601
+    # year: either is NaN here, so the column stays text.
+    days = _days_since_1970(parts[3] + "-" + month + "-" + day)
+    if bool(np.isnan(days[given]).any()):
+        return None
+    return _per_row(days, codes, column.index)
+
+
+def _days_since_1970(iso_dates: pd.Series) -> np.ndarray:
+    """Days since 1970-01-01 of dates written as ISO 8601 (``YYYY-MM-DD``, a time of day
+    optional), a fraction for the time; NaN where missing or no such date."""
+    stamps = pd.to_datetime(iso_dates, format="ISO8601", errors="coerce")
+    # in microseconds, which span years 1-9999 (a "9999-12-31" no-end date included), where
+    # nanoseconds stop at 2262
+    moments = stamps.to_numpy(dtype="datetime64[us]", na_value=np.datetime64("NaT"))
+    return (moments - np.datetime64(0, "us")) / np.timedelta64(1, "D")
 
 
 def _distinct_values(column: pd.Series) -> tuple[np.ndarray, pd.Series]:

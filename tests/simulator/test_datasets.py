@@ -376,27 +376,38 @@ def test_csv_reads_numbers_as_exports_decorate_them(tmp_path: Path) -> None:
     ]
 
 
-def test_csv_reads_year_first_dates_as_days_and_warns_of_day_or_month_first(
+def test_csv_reads_dates_as_days_where_their_order_is_known_and_warns_of_the_others(
     tmp_path: Path,
 ) -> None:
     """An application date written year first is a number, days (a time of day a fraction of
-    one), standardised, its order kept, years 1-9999 alike; a day that does not exist, two
-    separators in one date, or no date at all leave a column text; day or month first stays
-    text (a day above 12 or not), with a warning quoting one of its dates."""
+    one), standardised, its order kept, years 1-9999 alike; so is one written day first or
+    month first where a part above 12 tells which; a day that does not exist, two separators
+    in one date, or no date at all leave a column text; so do dates no part tells apart, or
+    with a two-digit year, with a warning quoting one of their dates."""
     path = tmp_path / "book.csv"
     path.write_text(
-        "applied,ends,opened,odd,blank,signed,paid\n"
-        "2021-01-01,9999-12-31,2021-02-28,2021-01/05,?,?,1\n"
-        "2021/01/03,2030-01-01,2021-02-30,2021-01/05,?,04/03/2021,0\n"
-        "2021-01-02T12:00:00.000,9999-12-31,2021-02-28,2021-01/06,-,03/04/21,1\n"
-        "?,2030-01-01,2021-03-01,2021-01/06,?,25.12.2021,0\n"
+        "applied,ends,opened,odd,blank,signed,day_first,month_first,either,paid\n"
+        "2021-01-01,9999-12-31,2021-02-28,2021-01/05,?,?,01/02/2021,02-01-2021,01/02/2021,1\n"
+        "2021/01/03,2030-01-01,2021-02-30,2021-01/05,?,04/03/2021,25.12.2020,12-25-2020,"
+        "02/01/2021,0\n"
+        "2021-01-02T12:00:00.000,9999-12-31,2021-02-28,2021-01/06,-,03/04/21,?,?,?,1\n"
+        "?,2030-01-01,2021-03-01,2021-01/06,?,25.12.2021,1/1/2021,1/1/2021,1/1/2021,0\n"
     )
-    with pytest.warns(UserWarning, match="'signed' looks like dates .*'04/03/2021'") as warned:
+    with pytest.warns(UserWarning, match="looks like dates") as warned:
         loaded = load_dataset(f"csv:{path}", label="paid", positive="1")
-    assert len([w for w in warned if "looks like dates" in str(w.message)]) == 1
-    assert loaded.feature_names[:2] == ["applied", "ends"]
-    for text in ("opened", "odd", "blank", "signed"):
+    warned_of = sorted(str(w.message).split("'")[1] for w in warned if "dates" in str(w.message))
+    assert warned_of == ["either", "signed"]
+    assert "'04/03/2021'" in next(str(w.message) for w in warned if "'signed'" in str(w.message))
+    assert loaded.feature_names[:4] == ["applied", "ends", "day_first", "month_first"]
+    for text in ("opened", "odd", "blank", "signed", "either"):
         assert any(name.startswith(f"{text}=") for name in loaded.feature_names), text
     known = np.array([0.0, 2.0, 1.5, 7 / 6])  # days after the first; missing: the mean
     np.testing.assert_allclose(loaded.X[:, 0], (known - known.mean()) / known.std(), rtol=1e-5)
     np.testing.assert_allclose(loaded.X[:, 1], [1, -1, 1, -1], rtol=1e-6)  # two dates, standardised
+    # 2021-02-01, 2020-12-25, missing (the mean), 2021-01-01: both orders read alike
+    known = np.array([38.0, 0.0, 0.0, 7.0])
+    known[2] = known[[0, 1, 3]].mean()
+    for column in (2, 3):
+        np.testing.assert_allclose(
+            loaded.X[:, column], (known - known.mean()) / known.std(), rtol=1e-5
+        )
