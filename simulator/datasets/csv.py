@@ -33,11 +33,15 @@ _GROUPED = {
     ".": r"^([+-]?\d{1,3}(?:\.\d{3})+)(,\d+)?$",
 }
 # A date written year first (ISO 8601's order, "-" or "/"), with an optional time of day: read
-# as days since 1970-01-01. Day and month first ("03/04/2021") is ambiguous: left as text.
+# as days since 1970-01-01.
 _YEAR_FIRST_DATE = r"^\d{4}([-/])\d{2}\1\d{2}(?:[T ]\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?)?$"
-# Day or month first ("03/04/2021", "25.12.21"): which comes first is the file's convention,
-# read from the column only where a part above 12 tells it (day_or_month_first_days).
-_DAY_OR_MONTH_FIRST_DATE = r"^(0?[1-9]|[12]\d|3[01])([/.-])(0?[1-9]|[12]\d|3[01])\2(\d{2}|\d{4})$"
+# Day or month first ("03/04/2021", "25.12.21"), a time of day optional: which comes first is
+# the file's convention, read from the column only where a part above 12 tells it
+# (day_or_month_first_days). Groups: first part, separator, second part, year, time.
+_DAY_OR_MONTH_FIRST_DATE = (
+    r"^(0?[1-9]|[12]\d|3[01])([/.-])(0?[1-9]|[12]\d|3[01])\2(\d{2}|\d{4})"
+    r"(?:[T ](\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?))?$"
+)
 
 
 def load_csv(
@@ -56,9 +60,9 @@ def load_csv(
     not in ``drop``; columns of numbers (of a numeric dtype, or text whose every value is a
     number as exports decorate it: ``"13.5%"``, ``"$1,200"``, ``"?"`` for missing; see
     :func:`decorated_numbers`; or a date, as days: see :func:`year_first_days` and
-    :func:`day_or_month_first_days`) are standardised (missing or infinite -> the column mean, i.e.
-    0), all others are categorical, one-hot in sorted category order
-    (missing -> category ``"missing"``), each keeping ``missing`` and its 32 most frequent
+    :func:`day_or_month_first_days`) are standardised (missing or infinite -> the column
+    mean, i.e. 0), all others are categorical, one-hot in sorted category order (missing ->
+    category ``"missing"``), each keeping ``missing`` and its 32 most frequent
     categories seen twice or more, with one ``(other)`` indicator for the rest. Numerics come
     first.
 
@@ -122,9 +126,9 @@ def load_csv(
             elif (example := _ambiguous_date(table[column])) is not None:
                 warnings.warn(
                     f"{path}: column {column!r} looks like dates written day or month first "
-                    f"({example!r}) that no day above 12 tells apart, or with a two-digit "
-                    "year, so it is read as text; write them year first (2021-04-03) to have "
-                    "them read as dates",
+                    f"({example!r}), but no part above 12 tells which, or they are not all "
+                    "dates with a four-digit year and one separator, so it is read as text; "
+                    "write them year first (2021-04-03) to have them read as dates",
                     stacklevel=2,
                 )
     numeric = [column for column in features if is_numeric_dtype(table[column])]
@@ -226,21 +230,25 @@ def day_or_month_first_days(column: pd.Series) -> pd.Series | None:
     """The column as days since 1970-01-01 if every value is a date written day or month
     first with a four-digit year, and some value tells which, else None.
 
-    A value is ``D/M/YYYY`` or ``M/D/YYYY`` (``/``, ``.`` or ``-``, one or two digits each);
-    missing as in :func:`decorated_numbers`. The order is the column's: day first if some
-    first part is above 12 and no second part is, month first the other way round. Where no
-    part is above 12 (``03/04/2021`` alone), or both are in different rows, the order is not
-    known and the column stays text, as it does with a two-digit year (its century is not
-    known either) or a date that does not exist; :func:`load_csv` then warns. Why: a European
-    export writes day first, an American one month first, and reading either the wrong way
-    round would scramble the dates silently; a column of a lender's applications almost
-    always holds a day above 12, which tells.
+    A value is ``D/M/YYYY`` or ``M/D/YYYY`` (``/``, ``.`` or ``-``, the same in every row; one
+    or two digits each), optionally with a time of day as in :func:`year_first_days`; missing
+    as in :func:`decorated_numbers`. The order is the column's: day first if some first part
+    is above 12 and no second part is, month first the other way round. Where no part is
+    above 12 (``03/04/2021`` alone), or both are in different rows, the order is not known and
+    the column stays text, as it does with a two-digit year (its century is not known
+    either), two separators (two sources, perhaps two conventions) or a date that does not
+    exist; :func:`load_csv` then warns. Why: a European export writes day first, an American
+    one month first, and reading either the wrong way round would scramble the dates
+    silently; a column of a lender's applications almost always holds a day above 12, which
+    tells.
 
-    >>> day_or_month_first_days(pd.Series(["25/12/2021", "02.01.1970", "?"])).tolist()
+    >>> day_or_month_first_days(pd.Series(["25.12.2021", "02.01.1970", "?"])).tolist()
     [18986.0, 1.0, nan]
-    >>> day_or_month_first_days(pd.Series(["12-25-2021", "1-2-1970"])).tolist()  # month first
-    [18986.0, 1.0]
-    >>> day_or_month_first_days(pd.Series(["03/04/2021", "04/03/2021"])) is None  # either
+    >>> day_or_month_first_days(pd.Series(["12-25-2021", "1-2-1970 12:00"])).tolist()
+    [18986.0, 1.5]
+    >>> day_or_month_first_days(pd.Series(["03/04/2021", "4/3/2021"])) is None  # either
+    True
+    >>> day_or_month_first_days(pd.Series(["25/12/2021", "03.04.2021"])) is None  # two ways
     True
     >>> day_or_month_first_days(pd.Series(["25/12/2021", "12/25/2021"])) is None  # both
     True
@@ -254,7 +262,7 @@ def day_or_month_first_days(column: pd.Series) -> pd.Series | None:
     codes, text = _distinct_values(column)
     given = text.notna().to_numpy()
     parts = text.str.extract(_DAY_OR_MONTH_FIRST_DATE)
-    if not given.any() or bool(parts[0][given].isna().any()):
+    if not given.any() or bool(parts[0][given].isna().any()) or parts[1][given].nunique() > 1:
         return None
     first, second = parts[0].str.zfill(2), parts[2].str.zfill(2)
     if (first > "12").any():
@@ -265,7 +273,7 @@ def day_or_month_first_days(column: pd.Series) -> pd.Series | None:
         return None
     # Parts above 12 on both sides make a month above 12, and a two-digit year is no ISO 8601
     # year: either is NaN here, so the column stays text.
-    days = _days_since_1970(parts[3] + "-" + month + "-" + day)
+    days = _days_since_1970(parts[3] + "-" + month + "-" + day + ("T" + parts[4]).fillna(""))
     if bool(np.isnan(days[given]).any()):
         return None
     return _per_row(days, codes, column.index)

@@ -387,11 +387,11 @@ def test_csv_reads_dates_as_days_where_their_order_is_known_and_warns_of_the_oth
     path = tmp_path / "book.csv"
     path.write_text(
         "applied,ends,opened,odd,blank,signed,day_first,month_first,either,paid\n"
-        "2021-01-01,9999-12-31,2021-02-28,2021-01/05,?,?,01/02/2021,02-01-2021,01/02/2021,1\n"
+        "2021-01-01,9999-12-31,2021-02-28,2021-01/05,?,?,01.02.2021,02-01-2021,01/02/2021,1\n"
         "2021/01/03,2030-01-01,2021-02-30,2021-01/05,?,04/03/2021,25.12.2020,12-25-2020,"
-        "02/01/2021,0\n"
+        "2/1/2021,0\n"
         "2021-01-02T12:00:00.000,9999-12-31,2021-02-28,2021-01/06,-,03/04/21,?,?,?,1\n"
-        "?,2030-01-01,2021-03-01,2021-01/06,?,25.12.2021,1/1/2021,1/1/2021,1/1/2021,0\n"
+        "?,2030-01-01,2021-03-01,2021-01/06,?,25.12.2021,1.1.2021 12:00,1-1-2021,1/1/2021,0\n"
     )
     with pytest.warns(UserWarning, match="looks like dates") as warned:
         loaded = load_dataset(f"csv:{path}", label="paid", positive="1")
@@ -404,10 +404,11 @@ def test_csv_reads_dates_as_days_where_their_order_is_known_and_warns_of_the_oth
     known = np.array([0.0, 2.0, 1.5, 7 / 6])  # days after the first; missing: the mean
     np.testing.assert_allclose(loaded.X[:, 0], (known - known.mean()) / known.std(), rtol=1e-5)
     np.testing.assert_allclose(loaded.X[:, 1], [1, -1, 1, -1], rtol=1e-6)  # two dates, standardised
-    # 2021-02-01, 2020-12-25, missing (the mean), 2021-01-01: both orders read alike
-    known = np.array([38.0, 0.0, 0.0, 7.0])
-    known[2] = known[[0, 1, 3]].mean()
-    for column in (2, 3):
+    # 2021-02-01, 2020-12-25, missing (the mean), 2021-01-01 (at noon, day first): days after
+    # 2020-12-25, both orders read alike
+    for column, noon in ((2, 0.5), (3, 0.0)):
+        known = np.array([38.0, 0.0, 0.0, 7.0 + noon])
+        known[2] = known[[0, 1, 3]].mean()
         np.testing.assert_allclose(
             loaded.X[:, column], (known - known.mean()) / known.std(), rtol=1e-5
         )
