@@ -208,7 +208,8 @@ class PLOT(Policy):
         first 53 labels. Needs a margin and ``margin_laplace``. Off by default: in round 22 (seeds
         244-248) ``margin_count="leverage", margin_after=54`` with it was ahead on the three
         full books and behind on the 3,000-row ones (-157 in sum), and from an incumbent's
-        book behind on MNIST (docs/RESULTS.md).
+        book behind on MNIST; rerun on seeds 255-259 it was level or behind on the full books
+        too, so that lead was its seeds (docs/RESULTS.md).
     margin_recurrence
         False (the default). True: a base reject is plausible also when the policy has rejected
         that very applicant ``c`` times before and the screen's probability ``p`` pays for one
@@ -225,7 +226,9 @@ class PLOT(Policy):
         16 bytes per distinct applicant rejected (about 1 MB after 64,000); the server's
         checkpoint limit does not bound it. Needs a margin. Off by default: in round 23 (seeds
         255-259) round 22's candidate with it was behind the default on the three full books
-        and on the 3,000-row ones in sum (docs/RESULTS.md).
+        and on the 3,000-row ones in sum; in round 24 (seeds 260-264) it changed no decision of
+        round 21's candidate on Adult and Bank and moved its reward on the 3,000-row books by
+        less than a standard error (docs/RESULTS.md).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -780,13 +783,14 @@ class PLOT(Policy):
     @staticmethod
     def _applicant_keys(X: torch.Tensor) -> np.ndarray:
         """Each row's applicant, a signed 64-bit hash of its exact float32 values: the same in
-        every process (Python's own hash of bytes is salted per process)."""
+        every process (Python's own hash of bytes is salted per process). ``-0.0`` is read as
+        ``0.0`` (adding ``0.0`` does it), which it equals: one applicant, not two."""
         return np.array(
             [
                 int.from_bytes(
                     hashlib.blake2b(row.tobytes(), digest_size=8).digest(), "little", signed=True
                 )
-                for row in X.numpy()
+                for row in X.numpy() + np.float32(0.0)
             ],
             dtype=np.int64,
         )

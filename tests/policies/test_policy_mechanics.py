@@ -1118,6 +1118,14 @@ def test_margin_recurrence_opens_a_reject_once_its_label_would_pay_for_itself():
     assert restarted._plausible_rejects(rows, base, screen).tolist() == [True, False, False]
 
 
+def test_margin_recurrence_counts_a_row_with_minus_zero_as_the_same_applicant():
+    """The count's key is the row's values: ``-0.0`` and ``0.0`` are one applicant (a client
+    may send either), another value another."""
+    rows = torch.tensor([[-0.0, 1.5], [0.0, 1.5], [0.0, -1.5]])
+    keys = PLOT._applicant_keys(rows).tolist()
+    assert keys[0] == keys[1] != keys[2]
+
+
 def test_margin_recurrence_refuses_to_widen_no_margin():
     with pytest.raises(ParameterError) as refused:
         PLOT(2, margin_recurrence=True, margin=None)
