@@ -157,7 +157,8 @@ def checked_rows(X: np.ndarray | torch.Tensor, n_features: int) -> torch.Tensor:
     if isinstance(X, torch.Tensor):
         rows = X.detach().to(torch.float32)
     else:  # torch cannot view negative strides; a DataFrame is read as its values
-        array = np.ascontiguousarray(np.asarray(X, dtype=np.float32))
+        with np.errstate(over="ignore"):  # beyond float32 becomes inf, refused below
+            array = np.ascontiguousarray(np.asarray(X, dtype=np.float32))
         rows = torch.from_numpy(array if array.flags.writeable else array.copy())
     if rows.ndim != 2 or rows.shape[1] != n_features:
         raise ValueError(f"expected shape (n, {n_features}), got {tuple(rows.shape)}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import warnings
 
 import numpy as np
 import pytest
@@ -104,7 +105,8 @@ def test_a_bad_row_or_label_is_refused_and_changes_nothing(spec, case, two_blobs
     """In process as over the API: a number that is not finite in float32, or labels that are
     not one 0 or 1 per row, raise a ValueError saying so, and the policy's state is its twin's
     that never got the call, as are its later decisions (one NaN learnt would make every later
-    fit NaN; one label would be spread over a batch)."""
+    fit NaN; one label would be spread over a batch). The ValueError is all it says: no
+    RuntimeWarning of an overflow beside it."""
     X, y = two_blobs
     algorithm = spec.split(":")[0]
     method, poison, labels, message = BAD_CALLS[case]
@@ -115,7 +117,8 @@ def test_a_bad_row_or_label_is_refused_and_changes_nothing(spec, case, two_blobs
     if poison is not None:
         row, column, value = poison
         rows[row, column] = value
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ValueError, match=message), warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
         if method == "decide":
             policy.decide(rows)
         else:
