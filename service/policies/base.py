@@ -172,6 +172,18 @@ def checked_rows(X: np.ndarray | torch.Tensor, n_features: int) -> torch.Tensor:
     return rows
 
 
+def row_keys(rows: np.ndarray) -> list[bytes]:
+    """Each row's exact float32 values as bytes: the key of one applicant, the same row the
+    same key. ``-0.0`` is read as ``0.0``, which it equals (adding ``0.0`` does it), so a
+    client's ``-0.0`` and ``0.0`` are one applicant.
+
+    >>> a, b, c = row_keys(np.array([[-0.0, 1.5], [0.0, 1.5], [0.0, -1.5]], np.float32))
+    >>> a == b != c
+    True
+    """
+    return [row.tobytes() for row in np.asarray(rows, np.float32) + np.float32(0.0)]
+
+
 def checked_labels(y: np.ndarray | torch.Tensor | Sequence[float], n_rows: int) -> torch.Tensor:
     """The outcomes a policy learns, checked: one 0 or 1 (1 = repaid) per row.
 
@@ -202,7 +214,8 @@ def checked_labels(y: np.ndarray | torch.Tensor | Sequence[float], n_rows: int) 
     ...
     ValueError: 2 rows but 1 labels
     """
-    values = np.asarray(y.detach() if isinstance(y, torch.Tensor) else y, dtype=np.float32)
+    with np.errstate(over="ignore"):  # beyond float32 becomes inf, refused below
+        values = np.asarray(y.detach() if isinstance(y, torch.Tensor) else y, dtype=np.float32)
     if values.ndim > 1:
         raise ValueError(f"labels must be one per row, got shape {values.shape}")
     labels = torch.from_numpy(values.reshape(-1))

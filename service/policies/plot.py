@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from service.policies.base import Decisions, Policy
+from service.policies.base import Decisions, Policy, row_keys
 from service.policies.design import HiddenDesign
 from service.policies.errors import ParameterError
 from service.policies.network import MLP
@@ -782,15 +782,13 @@ class PLOT(Policy):
 
     @staticmethod
     def _applicant_keys(X: torch.Tensor) -> np.ndarray:
-        """Each row's applicant, a signed 64-bit hash of its exact float32 values: the same in
-        every process (Python's own hash of bytes is salted per process). ``-0.0`` is read as
-        ``0.0`` (adding ``0.0`` does it), which it equals: one applicant, not two."""
+        """Each row's applicant, a signed 64-bit hash of its key (:func:`row_keys`, ``-0.0``
+        read as ``0.0``): the same in every process (Python's own hash of bytes is salted per
+        process)."""
         return np.array(
             [
-                int.from_bytes(
-                    hashlib.blake2b(row.tobytes(), digest_size=8).digest(), "little", signed=True
-                )
-                for row in X.numpy() + np.float32(0.0)
+                int.from_bytes(hashlib.blake2b(key, digest_size=8).digest(), "little", signed=True)
+                for key in row_keys(X.numpy())
             ],
             dtype=np.int64,
         )

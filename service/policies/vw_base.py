@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from service.policies.base import Decisions, Policy, checked_labels, checked_rows
+from service.policies.base import Decisions, Policy, checked_labels, checked_rows, row_keys
 
 ACCEPT, REJECT = 0, 1
 _NAMESPACES = {"s", "a"}  # shared (applicant) and action
@@ -154,16 +154,16 @@ class VWPolicy(Policy):
         n = len(rows)
         self._n_batches += 1
         if self._n_labelled == 0:
-            for row in rows:
-                self._pending[row.tobytes()].append(1.0)
+            for key in row_keys(rows):
+                self._pending[key].append(1.0)
             yes = np.ones(n, bool)
             # as Decisions.accept_all, but p_decide is 1: accepted for certain, as logged
             return Decisions(yes, np.full(n, 0.5), np.ones(n), yes.copy(), np.zeros(n, bool))
         p_accept, p_base = self._predict(rows)
         accept = self._rng.random(n) < p_accept
-        for row, accepted, p in zip(rows, accept, p_accept, strict=True):
+        for row, key, accepted, p in zip(rows, row_keys(rows), accept, p_accept, strict=True):
             if accepted:
-                self._pending[row.tobytes()].append(float(p))
+                self._pending[key].append(float(p))
             else:
                 self._update(row, REJECT, 0.0, 1.0 - float(p))
         return Decisions(
@@ -178,11 +178,11 @@ class VWPolicy(Policy):
         """Learn the outcomes (``y = 1`` repaid) of accepted applicants, in any order."""
         rows = self._as_rows(X)
         labels = checked_labels(y, len(rows)).numpy()
-        for row, label in zip(rows, labels, strict=True):
-            waiting = self._pending.get(row.tobytes())
+        for row, key, label in zip(rows, row_keys(rows), labels, strict=True):
+            waiting = self._pending.get(key)
             propensity = waiting.popleft() if waiting else 1.0
             if waiting is not None and not waiting:
-                del self._pending[row.tobytes()]
+                del self._pending[key]
             self._update(row, ACCEPT, -1.0 if label else 1.0, propensity)
             self._n_labelled += 1
 

@@ -70,6 +70,7 @@ BAD_CALLS = {
     "learn, a label of 2": ("learn", None, [1, 0, 2, 0], "must be 0 or 1"),
     "learn, a label of 0.5": ("learn", None, [1, 0.5, 1, 0], "must be 0 or 1"),
     "learn, a NaN label": ("learn", None, [1, 0, float("nan"), 0], "must be 0 or 1"),
+    "learn, a label beyond float32": ("learn", None, [1, 0, 1e39, 0], "must be 0 or 1"),
     "restore, a NaN": ("restore_labelled", (1, 2, float("nan")), [1, 0, 1, 0], "not a finite"),
     "restore, a label of 2": ("restore_labelled", None, [2, 0, 1, 0], "must be 0 or 1"),
 }

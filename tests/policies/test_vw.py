@@ -144,6 +144,16 @@ def test_pending_propensity_follows_the_row_not_the_arrival_order():
         assert propensity == pytest.approx(first[key], rel=1e-12)
 
 
+def test_a_row_decided_with_minus_zero_is_learnt_with_its_propensity_at_zero():
+    """``-0.0`` and ``0.0`` are one applicant: the outcome of a row decided with one and
+    reported with the other finds the row's pending propensity."""
+    policy = make_policy("vw_squarecb", 2, seed=0)
+    policy.decide(np.array([[-0.0, 1.0]], np.float32))  # the cold start accepts it
+    assert policy.n_pending == 1
+    policy.learn(np.array([[0.0, 1.0]], np.float32), np.array([1]))
+    assert policy.n_pending == 0
+
+
 def test_rows_never_decided_are_learnt_as_logged_for_certain():
     """An imported loan book or an incumbent's history: propensity 1, and no cold start."""
     policy = make_policy("vw_epsilon", 2, seed=0)
