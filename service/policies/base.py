@@ -317,6 +317,7 @@ class Policy(ABC):
             self._fit()
             self._version += 1
             decisions = self._decide(X)
+        self._on_decided(X, decisions)
         self._n_batches += 1
         self._n_decided += len(X)
         return decisions
@@ -383,6 +384,11 @@ class Policy(ABC):
     @abstractmethod
     def _decide(self, X: torch.Tensor) -> Decisions:
         """Decide a batch, the base model having just been trained on a non-empty buffer."""
+
+    def _on_decided(  # noqa: B027 - optional hook
+        self, X: torch.Tensor, decisions: Decisions
+    ) -> None:
+        """Called after a batch was decided, with its checked rows (PLOT counts rejections)."""
 
     def _on_learn(self, X: torch.Tensor, y: torch.Tensor) -> None:  # noqa: B027 - optional hook
         """Called after labelled rows joined the buffer, checked, with their labels (UCB

@@ -702,12 +702,10 @@ class PLOT(Policy):
         budget = self.loss_budget * max(self._other_reward, 0.0) + self.loss_allowance
         return self._exploration_reward >= -budget
 
-    def decide(self, X: np.ndarray | torch.Tensor) -> Decisions:
-        decisions = super().decide(X)
+    def _on_decided(self, X: torch.Tensor, decisions: Decisions) -> None:
         if self.margin_recurrence:
-            for key in self._applicant_keys(self._as_features(X))[~decisions.accept].tolist():
+            for key in self._applicant_keys(X)[~decisions.accept].tolist():
                 self._rejections[key] = self._rejections.get(key, 0) + 1
-        return decisions
 
     def _decide(self, X: torch.Tensor) -> Decisions:
         # 1. the base model theta_t has just been fitted on D_t (Policy.decide); the coins
