@@ -44,6 +44,7 @@ class PLOT(Policy):
        ``x_j`` (``margin_count``), or ``1 / (n + 2) >= sigmoid(-kappa)`` with
        ``margin_novelty``; or, with ``margin_recurrence``, ``sigmoid(f_s_t(x_j)) >= 1 / (c_j +
        2)`` whatever the margin says, ``c_j`` the times the policy rejected ``x_j`` before;
+       with ``margin_rejected`` a second margin, on the plain count, where ``c_j > 0``;
        every base reject before ``margin_after`` labels; with ``nu`` also ``f_theta_t(x_j) +
        nu w(x_j) >= 0``);
     3. clone ``theta_t`` and train the clone on the optimistic pseudo-label loss::
@@ -229,6 +230,19 @@ class PLOT(Policy):
         and on the 3,000-row ones in sum; in round 24 (seeds 260-264) it changed no decision of
         round 21's candidate on Adult and Bank and moved its reward on the 3,000-row books by
         less than a standard error (docs/RESULTS.md).
+    margin_rejected
+        None (the default): one margin for every reject. A number ``kappa'``: a reject the
+        policy has rejected before (``c >= 1``, counted as for ``margin_recurrence``) is
+        plausible within ``kappa'`` on Laplace's rule with the plain count, ``(n p + 1) / (n +
+        2) >= sigmoid(-kappa')`` over all ``n`` labels, whatever ``margin_count`` and
+        ``margin_novelty`` say; a first-time applicant within ``margin`` as usual. Why: a label
+        bought on an applicant who comes back is used at each return, one bought on a
+        first-time applicant mostly through its neighbours; a replay draws each row about ``T
+        B / rows`` times. ``margin=2`` with the leverage count gained on the full books (rounds
+        20-25) and lost on the 3,000-row ones, where nearly every reject has been rejected
+        before; ``margin_rejected=4`` gives those the default's margin. The counts are in the
+        checkpoint as for ``margin_recurrence``. Needs a margin and ``margin_laplace``. Off by
+        default: round 26 (docs/results/study/round26.md).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
@@ -402,6 +416,7 @@ class PLOT(Policy):
         margin_after: int = 0,
         margin_novelty: bool = False,
         margin_recurrence: bool = False,
+        margin_rejected: float | None = None,
         clone_weight_decay: float | None = None,
         clone_anchor: float | None = None,
         weight_schedule: str = "constant",
@@ -520,6 +535,21 @@ class PLOT(Policy):
             raise ParameterError(
                 "margin_recurrence widens a margin: it needs one", "margin_recurrence", "margin"
             )
+        if margin_rejected is not None:
+            if not (0 < margin_rejected < math.inf):
+                raise ParameterError(
+                    f"margin_rejected must be a positive finite number or None, got "
+                    f"{margin_rejected}",
+                    "margin_rejected",
+                )
+            if margin is None or not margin_laplace:
+                raise ParameterError(
+                    "margin_rejected is a second margin on Laplace's rule: it needs a margin "
+                    "and margin_laplace",
+                    "margin_rejected",
+                    "margin",
+                    "margin_laplace",
+                )
         super().__init__(n_features, hidden, lr, steps, batch_size, seed, weight_decay, optimizer)
         self.epsilon = epsilon
         self.weight = weight
@@ -535,6 +565,7 @@ class PLOT(Policy):
         self.margin_after = margin_after
         self.margin_novelty = margin_novelty
         self.margin_recurrence = margin_recurrence
+        self.margin_rejected = margin_rejected
         self.clone_weight_decay = clone_weight_decay
         self.clone_anchor = clone_anchor
         self.weight_schedule = weight_schedule
@@ -560,7 +591,8 @@ class PLOT(Policy):
         # margin_count="leverage": the design of the margin network's hidden features over the
         # labelled rows, each at the weights of its arrival
         self._leverage_design = HiddenDesign(hidden) if margin_count == "leverage" else None
-        # margin_recurrence: how many times each applicant (its row's hash) was rejected
+        # margin_recurrence, margin_rejected: how many times each applicant (its row's hash)
+        # was rejected
         self._rejections: dict[int, int] = {}
         self._optimistic_model = self._model
         # the screen (screen_weight_decay): a second network from the same initial weights,
@@ -702,8 +734,13 @@ class PLOT(Policy):
         budget = self.loss_budget * max(self._other_reward, 0.0) + self.loss_allowance
         return self._exploration_reward >= -budget
 
+    @property
+    def _counts_rejections(self) -> bool:
+        """Whether the margin reads how often the policy rejected each applicant."""
+        return self.margin_recurrence or self.margin_rejected is not None
+
     def _on_decided(self, X: torch.Tensor, decisions: Decisions) -> None:
-        if self.margin_recurrence:
+        if self._counts_rejections:
             for key in self._applicant_keys(X)[~decisions.accept].tolist():
                 self._rejections[key] = self._rejections.get(key, 0) + 1
 
@@ -751,17 +788,25 @@ class PLOT(Policy):
         screen), ``f_theta_t(x) < 0`` and ``f_screen(x) >= -kappa``; with ``margin_laplace``,
         ``(n p + 1) / (n + 2) >= sigmoid(-kappa)`` for ``p = sigmoid(f_screen(x))``, ``n`` by
         ``margin_count`` (``p = 0`` with ``margin_novelty``), or with ``margin_recurrence``
-        ``p >= 1 / (c + 2)``; every base reject before ``margin_after`` labels."""
+        ``p >= 1 / (c + 2)``; with ``margin_rejected`` an applicant rejected before (``c > 0``)
+        within that margin on the plain count instead; every base reject before
+        ``margin_after`` labels."""
         rejects = base_logits < 0
         if self.margin is None or self._buffer.n < self.margin_after:
             return rejects
         within = self._within_margin(X, screen_logits)
+        if not self._counts_rejections:
+            return rejects & within
+        rejections = torch.tensor(
+            [self._rejections.get(key, 0) for key in self._applicant_keys(X)],
+            dtype=torch.float64,
+        )
+        if self.margin_rejected is not None:
+            p = torch.sigmoid(screen_logits.double())
+            again = _laplace_within(float(self._buffer.n), p, self.margin_rejected)
+            within = torch.where(rejections > 0, again, within)
         if self.margin_recurrence:
-            recurrences = torch.tensor(
-                [self._rejections.get(key, 0) for key in self._applicant_keys(X)],
-                dtype=torch.float64,
-            )
-            within = within | (torch.sigmoid(screen_logits.double()) >= 1 / (recurrences + 2))
+            within = within | (torch.sigmoid(screen_logits.double()) >= 1 / (rejections + 2))
         return rejects & within
 
     def _within_margin(self, X: torch.Tensor, screen_logits: torch.Tensor) -> torch.Tensor:
@@ -770,13 +815,10 @@ class PLOT(Policy):
         if not self.margin_laplace:
             return screen_logits >= -self.margin
         n = self._label_counts(X)
-        if self.margin_novelty:
-            succession = 1 / (n + 2)
-        else:
-            succession = (n * torch.sigmoid(screen_logits.double()) + 1) / (n + 2)
-        # sigmoid(-kappa) written with exp(-kappa) <= 1, which cannot overflow for any margin
-        floor = math.exp(-self.margin) / (1 + math.exp(-self.margin))
-        return torch.as_tensor(succession >= floor)
+        p = torch.zeros_like(screen_logits, dtype=torch.float64)
+        if not self.margin_novelty:
+            p = torch.sigmoid(screen_logits.double())
+        return _laplace_within(n, p, self.margin)
 
     @staticmethod
     def _applicant_keys(X: torch.Tensor) -> np.ndarray:
@@ -847,7 +889,7 @@ class PLOT(Policy):
             state["l2_thetas"] = torch.stack([net.theta.clone() for net in self._candidates])
             state["l2_loss"] = self._l2_loss.clone()
             state["l2_selected"] = self._selected
-        if self.margin_recurrence:  # (applicant, rejections) pairs
+        if self._counts_rejections:  # (applicant, rejections) pairs
             state["rejections"] = torch.tensor(list(self._rejections.items()), dtype=torch.int64)
         return state
 
@@ -869,7 +911,7 @@ class PLOT(Policy):
             # the one selected at the last decide (outcomes since may have changed the scores)
             self._use(int(state["l2_selected"]))
             self._optimistic_model = self._model
-        if self.margin_recurrence:
+        if self._counts_rejections:
             self._rejections = dict(state["rejections"].reshape(-1, 2).tolist())
 
     def _coin_probability(self, X: torch.Tensor, base_logits: torch.Tensor) -> float | np.ndarray:
@@ -940,3 +982,11 @@ class PLOT(Policy):
     def decision_logits(self, X: np.ndarray | torch.Tensor) -> np.ndarray:
         """Logits of the model that decided the last batch (the clone, or the base model)."""
         return self._optimistic_model.logits(self._as_features(X)).numpy()
+
+
+def _laplace_within(n: float | torch.Tensor, p: torch.Tensor, kappa: float) -> torch.Tensor:
+    """Laplace's margin: ``(n p + 1) / (n + 2) >= sigmoid(-kappa)``, ``p`` the screen's
+    probability (0 for novelty alone) and ``n`` the labels that count."""
+    # sigmoid(-kappa) written with exp(-kappa) <= 1, which cannot overflow for any margin
+    floor = math.exp(-kappa) / (1 + math.exp(-kappa))
+    return torch.as_tensor((n * p + 1) / (n + 2) >= floor)

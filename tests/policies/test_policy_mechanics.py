@@ -1132,6 +1132,54 @@ def test_margin_recurrence_refuses_to_widen_no_margin():
     assert refused.value.fields[0] == "margin_recurrence"
 
 
+def test_margin_rejected_gives_an_applicant_rejected_before_its_own_margin():
+    """``margin_rejected``: a reject the policy has rejected before is within the second margin
+    on the plain count over all ``n = 200`` labels, ``(200 p + 1) / 202 >= sigmoid(-kappa')``,
+    whatever the leverage count says; a first-time reject within ``margin`` as usual. At ``p =
+    0.01`` the plain count is shut at ``kappa' = 4`` (0.0149 >= 0.0180 fails) and open at 4.5
+    (sigmoid(-4.5) = 0.0110); at ``kappa = 2`` the leverage count shuts the seen cluster
+    (about 200 labels like it) and the unseen cluster's few labels keep its margin open."""
+    params = {"margin_count": "leverage", "margin": 2.0}
+    policy, seen, unseen, _ = _one_cluster_of_defaulters(**params, margin_rejected=4.5)
+    twin, _, _, _ = _one_cluster_of_defaulters(**params)
+    rows = torch.cat([seen[:3], unseen[:1]])  # seen[:3]: lent to in the first batch
+    base = torch.full((4,), -1.0)
+    screen = torch.full((4,), math.log(0.01 / 0.99))
+    first_time = twin._plausible_rejects(rows, base, screen).tolist()
+    assert first_time == [False, False, False, True]  # the seen cluster's margin is shut
+    assert policy._plausible_rejects(rows, base, screen).tolist() == first_time
+    batch = torch.stack([rows[0], rows[0], rows[1]])
+    assert not policy.decide(batch).accept.any() and not twin.decide(batch).accept.any()
+    # the decide refitted the screen (the same in both): the first-time margin as the twin's
+    first_time = twin._plausible_rejects(rows, base, screen).tolist()
+    assert first_time[:3] == [False] * 3
+    again = [True, True, False, first_time[3]]  # rejected twice, once, never
+    assert policy._plausible_rejects(rows, base, screen).tolist() == again
+    # the counts are in the checkpoint (the labels in the buffer: the same 200 rows)
+    narrower, _, _, _ = _one_cluster_of_defaulters(**params, margin_rejected=4.0)
+    narrower.load_state_dict(policy.state_dict())
+    assert narrower._plausible_rejects(rows, base, screen).tolist() == first_time
+    restarted, _, _, _ = _one_cluster_of_defaulters(**params, margin_rejected=4.5)
+    assert restarted._plausible_rejects(rows, base, screen).tolist() != again
+    restarted.load_state_dict(policy.state_dict())
+    assert restarted._plausible_rejects(rows, base, screen).tolist() == again
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"margin_rejected": 0.0},
+        {"margin_rejected": math.inf},
+        {"margin_rejected": 4.0, "margin": None},
+        {"margin_rejected": 4.0, "margin_laplace": False},
+    ],
+)
+def test_margin_rejected_refuses_a_margin_it_cannot_read(params):
+    with pytest.raises(ParameterError) as refused:
+        PLOT(2, **params)
+    assert refused.value.fields[0] == "margin_rejected"
+
+
 def test_the_leverage_design_survives_a_checkpoint():
     rng = np.random.default_rng(12)
     X = rng.normal(0.0, 1.0, (600, 3)).astype(np.float32)
