@@ -242,7 +242,9 @@ class PLOT(Policy):
         20-25) and lost on the 3,000-row ones, where nearly every reject has been rejected
         before; ``margin_rejected=4`` gives those the default's margin. The counts are in the
         checkpoint as for ``margin_recurrence``. Needs a margin and ``margin_laplace``. Off by
-        default: round 26 (docs/results/study/round26.md).
+        default: in round 26 (seeds 275-294) ``margin_count=leverage, margin=2,
+        margin_after=53, margin_rejected=4`` was ahead on the 3,000-row books in sum and
+        behind on Adult and MNIST by more than a standard error (docs/RESULTS.md).
     nu
         None (the default): no uncertainty band. A number: a reject may be pseudo-labelled only
         if it is within ``nu`` widths of the boundary, ``f(x) + nu w(x) >= 0``, with ``w(x)``
