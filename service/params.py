@@ -102,6 +102,7 @@ PARAM_DOMAINS: dict[str, Interval] = {
     "weight": Interval(0, 1e6, open_low=True),
     "radius": Interval(0, 1e30, open_low=True),
     "margin": Interval(0, 1e6, open_low=True),
+    "margin_rejected": Interval(0, 1e6, open_low=True),  # a second margin, as margin
     "tau": Interval(0, 100),
     "delta": Interval(1e-9, 1, open_high=True),
     "alpha": Interval(0, 1000),

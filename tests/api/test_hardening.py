@@ -144,6 +144,7 @@ BROKEN = [
     ("plot", {"margin_recurrence": True, "margin": None}, "margin_recurrence"),
     ("plot", {"margin_rejected": "wide"}, "margin_rejected"),
     ("plot", {"margin_rejected": -4}, "margin_rejected"),
+    ("plot", {"margin_rejected": 1e7}, "margin_rejected"),
     ("plot", {"margin_rejected": 4, "margin_laplace": False}, "margin_rejected"),
     ("plot", {"margin_after": -1}, "margin_after"),
     ("plot", {"margin_after": 2.5}, "margin_after"),
