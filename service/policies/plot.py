@@ -803,12 +803,12 @@ class PLOT(Policy):
             [self._rejections.get(key, 0) for key in self._applicant_keys(X)],
             dtype=torch.float64,
         )
+        p = torch.sigmoid(screen_logits.double())
         if self.margin_rejected is not None:
-            p = torch.sigmoid(screen_logits.double())
             again = _laplace_within(float(self._buffer.n), p, self.margin_rejected)
             within = torch.where(rejections > 0, again, within)
         if self.margin_recurrence:
-            within = within | (torch.sigmoid(screen_logits.double()) >= 1 / (rejections + 2))
+            within = within | (p >= 1 / (rejections + 2))
         return rejects & within
 
     def _within_margin(self, X: torch.Tensor, screen_logits: torch.Tensor) -> torch.Tensor:
